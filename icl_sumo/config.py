@@ -1,0 +1,39 @@
+"""Building blocks for configuration dataclasses.
+
+Every section of a scenario is a frozen dataclass whose fields are declared with
+:func:`param`, which records the allowed range or choices and a one-line doc. The
+scenario loader (:mod:`icl_sumo.scenario`) validates TOML values and ``--set``
+overrides against that metadata, so each module owns its own settings and their
+defaults (which follow the paper) while validation lives in one place.
+
+Example::
+
+    @dataclass(frozen=True)
+    class DsrcConfig:
+        effective_range_m: float = param(150.0, lo=0.0, doc="PDR >= 0.7 inside this range")
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+
+def param(
+    default: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: Sequence[Any] | None = None,
+    doc: str = "",
+) -> Any:
+    """A dataclass field with a default, an allowed range or set of choices, and a doc.
+
+    ``lo``/``hi`` are inclusive bounds for numbers (and for each element of a list).
+    ``choices`` restricts a string (or each element of a list of strings).
+    Mutable defaults (lists) are stored as tuples.
+    """
+    if isinstance(default, list):
+        default = tuple(default)
+    meta = {"lo": lo, "hi": hi, "choices": tuple(choices) if choices is not None else None, "doc": doc}
+    return dataclasses.field(default=default, metadata=meta)
