@@ -1,0 +1,172 @@
+"""A libsumo session: start SUMO, step it, read the truth of connected vehicles.
+
+libsumo runs one simulation per process; :class:`SumoSession` is a context manager that
+always closes it, also on error. Per-step truth comes from subscriptions (one
+``vehicle.subscribe`` when a connected vehicle departs), not per-vehicle getter calls.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import IclError
+from .penetration import is_connected
+
+# traci's constants module is shared by libsumo (same numbering), importable without SUMO running.
+from traci import constants as tc
+
+_VARS = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ANGLE, tc.VAR_LANE_ID)
+
+
+def sumo_binary(name: str = "sumo") -> str:
+    """Path of a SUMO binary (sumo, netconvert, duarouter, ...) from the eclipse-sumo package."""
+    import sumo  # the eclipse-sumo package; imported here so importing icl_sumo has no side effects
+
+    path = os.path.join(sumo.SUMO_HOME, "bin", name)
+    if not os.path.exists(path):
+        raise IclError(f"SUMO binary {name!r} not found at {path} (reinstall: pip install 'eclipse-sumo==1.28.*')")
+    return path
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Truth of the connected vehicles at one step. All arrays have shape [V]."""
+
+    t_s: float
+    vehicle_id: np.ndarray  # str
+    x_m: np.ndarray
+    y_m: np.ndarray
+    speed_mps: np.ndarray
+    heading_deg: np.ndarray  # 0 = north, clockwise (SUMO angle)
+    lane_id: np.ndarray  # str
+    n_vehicles: int  # all vehicles on the network, connected or not
+
+    @property
+    def n_connected(self) -> int:
+        return int(self.vehicle_id.size)
+
+
+def sumo_command(
+    net_path: Path,
+    route_paths: Sequence[Path],
+    *,
+    step_length_s: float,
+    seed: int,
+    time_to_teleport_s: float,
+    additional_paths: Sequence[Path] = (),
+    extra_args: Sequence[str] = (),
+) -> list[str]:
+    """The SUMO command line of a run (also replayable with the ``sumo`` binary)."""
+    cmd = [
+        "sumo",
+        "--net-file", str(net_path),
+        "--route-files", ",".join(str(p) for p in route_paths),
+        "--step-length", repr(float(step_length_s)),
+        "--seed", str(int(seed)),
+        "--time-to-teleport", repr(float(time_to_teleport_s)),
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+        "--ignore-route-errors", "true",
+    ]
+    if additional_paths:
+        cmd += ["--additional-files", ",".join(str(p) for p in additional_paths)]
+    cmd += [str(a) for a in extra_args]
+    return cmd
+
+
+class SumoSession:
+    """One running SUMO simulation (libsumo), stepped by :meth:`step`.
+
+    ``penetration`` and ``penetration_key`` decide which departing vehicles are connected
+    (see :mod:`icl_sumo.traffic.penetration`); only those are subscribed and returned.
+    """
+
+    def __init__(self, command: Sequence[str], *, penetration: float, penetration_key: int):
+        self.command = list(command)
+        self.penetration = float(penetration)
+        self.penetration_key = int(penetration_key)
+        self._connected: set[str] = set()
+        self._open = False
+        self.teleports = 0
+
+    def __enter__(self) -> "SumoSession":
+        import libsumo  # imported on use: one simulation per process
+
+        self._libsumo = libsumo
+        try:
+            libsumo.start([sumo_binary("sumo")] + self.command[1:])
+        except Exception as exc:  # libsumo raises its own exception types
+            raise IclError(f"SUMO did not start: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc} "
+                           f"(command: {shlex.join(self.command)})") from exc
+        self._open = True
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        if self._open:
+            try:
+                self._libsumo.close()
+            finally:
+                self._open = False
+
+    @property
+    def time_s(self) -> float:
+        return float(self._libsumo.simulation.getTime())
+
+    def vehicles_pending(self) -> int:
+        """Vehicles on the network plus those still to depart."""
+        return int(self._libsumo.simulation.getMinExpectedNumber())
+
+    def advance(self) -> None:
+        """One SUMO step; subscribe newly departed connected vehicles."""
+        ls = self._libsumo
+        ls.simulationStep()
+        departed = ls.simulation.getDepartedIDList()
+        if departed:
+            mask = is_connected(self.penetration_key, departed, self.penetration)
+            for vid, conn in zip(departed, mask):
+                if conn:
+                    ls.vehicle.subscribe(vid, _VARS)
+                    self._connected.add(vid)
+        for vid in ls.simulation.getArrivedIDList():
+            self._connected.discard(vid)
+        self.teleports += int(ls.simulation.getStartingTeleportNumber())
+
+    def frame(self) -> Frame:
+        """Truth of the connected vehicles now on the network (sorted by id)."""
+        ls = self._libsumo
+        results = ls.vehicle.getAllSubscriptionResults()
+        ids = sorted(v for v in results if results[v])
+        n = len(ids)
+        x = np.empty(n)
+        y = np.empty(n)
+        speed = np.empty(n)
+        angle = np.empty(n)
+        lanes = []
+        for k, vid in enumerate(ids):
+            r = results[vid]
+            x[k], y[k] = r[tc.VAR_POSITION]
+            speed[k] = r[tc.VAR_SPEED]
+            angle[k] = r[tc.VAR_ANGLE]
+            lanes.append(r[tc.VAR_LANE_ID])
+        return Frame(
+            t_s=self.time_s,
+            vehicle_id=np.asarray(ids, dtype=object),
+            x_m=x,
+            y_m=y,
+            speed_mps=speed,
+            heading_deg=angle,
+            lane_id=np.asarray(lanes, dtype=object),
+            n_vehicles=int(ls.vehicle.getIDCount()),
+        )
+
+    def step(self) -> Frame:
+        """Advance one step and return the new truth."""
+        self.advance()
+        return self.frame()
