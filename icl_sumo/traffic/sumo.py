@@ -7,7 +7,6 @@ always closes it, also on error. Per-step truth comes from subscriptions (one
 
 from __future__ import annotations
 
-import os
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,22 +15,13 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import IclError
+from ..network.build import sumo_binary
 from .penetration import is_connected
 
 # traci's constants module is shared by libsumo (same numbering), importable without SUMO running.
 from traci import constants as tc
 
 _VARS = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ANGLE, tc.VAR_LANE_ID)
-
-
-def sumo_binary(name: str = "sumo") -> str:
-    """Path of a SUMO binary (sumo, netconvert, duarouter, ...) from the eclipse-sumo package."""
-    import sumo  # the eclipse-sumo package; imported here so importing icl_sumo has no side effects
-
-    path = os.path.join(sumo.SUMO_HOME, "bin", name)
-    if not os.path.exists(path):
-        raise IclError(f"SUMO binary {name!r} not found at {path} (reinstall: pip install 'eclipse-sumo==1.28.*')")
-    return path
 
 
 @dataclass(frozen=True)
@@ -101,7 +91,7 @@ class SumoSession:
 
         self._libsumo = libsumo
         try:
-            libsumo.start([sumo_binary("sumo")] + self.command[1:])
+            libsumo.start([str(sumo_binary("sumo"))] + self.command[1:])
         except Exception as exc:  # libsumo raises its own exception types
             raise IclError(f"SUMO did not start: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc} "
                            f"(command: {shlex.join(self.command)})") from exc

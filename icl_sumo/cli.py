@@ -1,0 +1,120 @@
+"""Command line: argparse subcommands only, no logic.
+
+Every user error (IclError) is printed as one line on stderr with exit code 2, without a
+traceback; Ctrl-C exits with 130 after the run has flagged its outputs as incomplete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import IclError
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario folder (with scenario.toml), e.g. scenarios/rush_hour")
+    p.add_argument("--seed", type=int, help="root seed of the run (overrides seed)")
+    p.add_argument("--duration", type=float, metavar="S", help="measured seconds (overrides sumo.duration_s)")
+    p.add_argument("--penetration", type=float, metavar="R", help="share of connected vehicles (traffic.penetration)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override any scenario field, e.g. --set estimation.n_particles=300 (repeatable)")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    sets = []
+    if args.seed is not None:
+        sets.append(f"seed={args.seed}")
+    if args.duration is not None:
+        sets.append(f"sumo.duration_s={args.duration!r}")
+    if args.penetration is not None:
+        sets.append(f"traffic.penetration={args.penetration!r}")
+    return sets + list(args.set)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m icl_sumo", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run a scenario and write its results")
+    _add_run_options(p)
+    p.add_argument("--out", type=Path, help="run folder (default: a new folder under runs/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("show", help="print a scenario's fully resolved settings (TOML)")
+    _add_run_options(p)
+
+    p = sub.add_parser("network", help="build, describe or draw a SUMO network")
+    nsub = p.add_subparsers(dest="network_command", required=True)
+    q = nsub.add_parser("build", help="build the network from OSM (cached)")
+    q.add_argument("name", help="network folder under networks/, e.g. annarbor")
+    q = nsub.add_parser("info", help="edges, lanes, lane-km, bounding box, projection")
+    q.add_argument("name")
+    q.add_argument("--json", action="store_true", help="machine-readable output")
+    q = nsub.add_parser("plot", help="draw the network's lanes to a PNG")
+    q.add_argument("name")
+    q.add_argument("--out", type=Path, help="PNG path (default: <name>.png)")
+    nsub.add_parser("list", help="the networks this project defines")
+    return parser
+
+
+def _cmd_run(args) -> int:
+    from .experiment.run import run_scenario
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, _overrides(args))
+    out = run_scenario(scenario, args.out, progress=not args.no_progress)
+    print(f"results in {out}")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    import tomli_w
+
+    from .scenario import load_scenario, scenario_to_dict
+
+    print(tomli_w.dumps(scenario_to_dict(load_scenario(args.scenario, _overrides(args)))), end="")
+    return 0
+
+
+def _cmd_network(args) -> int:
+    from .network.build import ensure_network, list_networks
+    from .network.info import network_info, plot_network
+
+    if args.network_command == "list":
+        print("\n".join(list_networks()))
+        return 0
+    net = ensure_network(args.name)
+    if args.network_command == "build":
+        print(net)
+    elif args.network_command == "info":
+        info = network_info(net)
+        if args.json:
+            print(json.dumps(info, indent=2, default=str))
+        else:
+            for k, v in info.items():
+                print(f"{k:>22}: {v}")
+    elif args.network_command == "plot":
+        out = args.out or Path(f"{args.name}.png")
+        plot_network(net, out)
+        print(f"wrote {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handlers = {"run": _cmd_run, "show": _cmd_show, "network": _cmd_network}
+    try:
+        return handlers[args.command](args)
+    except IclError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""Shared fixtures: real SUMO networks built once per test session into a temporary cache."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def net_cache(tmp_path_factory):
+    """A cache folder private to this test session (networks, routes)."""
+    return tmp_path_factory.mktemp("icl_cache")
+
+
+@pytest.fixture(scope="session")
+def plymouth_net(net_cache):
+    """The real Plymouth Rd x Murfin Ave network (curved OSM geometry), built with netconvert."""
+    from icl_sumo.network.build import ensure_network
+
+    return ensure_network("plymouth", cache_root=net_cache)
+
+
+@pytest.fixture(scope="session")
+def annarbor_net(net_cache):
+    """The real Ann Arbor city network, built with netconvert (about 2 s)."""
+    from icl_sumo.network.build import ensure_network
+
+    return ensure_network("annarbor", cache_root=net_cache)
+
+
+@pytest.fixture()
+def isolated_cache(tmp_path, monkeypatch, net_cache):
+    """Point ICL_SUMO_CACHE at the session cache so CLI runs in tests never touch .cache/."""
+    monkeypatch.setenv("ICL_SUMO_CACHE", str(net_cache))
+    return net_cache
