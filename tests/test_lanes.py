@@ -1,0 +1,244 @@
+"""LaneMap: exact nearest lane centre line, checked against sumolib and known geometry."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sumolib
+
+from icl_sumo.errors import DataError, IclError
+from icl_sumo.network.lanes import LaneMap, UnknownLaneError
+from icl_sumo.settings import data_file
+
+
+def _sumo_tool(name: str) -> str:
+    import sumo
+
+    return os.path.join(sumo.SUMO_HOME, "bin", name)
+
+
+def _run(cmd: list[str]) -> None:
+    import sumo
+
+    env = dict(os.environ, SUMO_HOME=sumo.SUMO_HOME)
+    subprocess.run(cmd, check=True, capture_output=True, env=env)
+
+
+@pytest.fixture(scope="module")
+def plymouth_net(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("plymouth") / "plymouth.net.xml"
+    _run([_sumo_tool("netconvert"), "--osm-files", str(data_file("osm/plymouth_murfin.osm")),
+          "-o", str(out), "--no-warnings", "--sidewalks.guess"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def grid_net(tmp_path_factory) -> Path:
+    """3x3 grid, 100 m blocks, one 3.5 m lane per direction plus 2 m sidewalks."""
+    out = tmp_path_factory.mktemp("grid") / "grid.net.xml"
+    _run([_sumo_tool("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "100",
+          "--default.lanewidth", "3.5", "--sidewalks.guess", "-o", str(out)])
+    return out
+
+
+def _passenger_lanes(net):
+    return [l for e in net.getEdges() for l in e.getLanes() if l.allows("passenger")]
+
+
+def _brute_force(lanes, x, y):
+    """sumolib reference: (min distance, lane ids at that distance (ties), lane pos per lane)."""
+    res = [(lane.getID(), *lane.getClosestLanePosAndDist((x, y))) for lane in lanes]
+    dmin = min(r[2] for r in res)
+    return dmin, {r[0]: r[1] for r in res if r[2] <= dmin + 1e-9}, {r[0]: r for r in res}
+
+
+# ---------------------------------------------------------------- agreement with sumolib
+
+def test_agrees_with_sumolib_on_random_points(plymouth_net):
+    net = sumolib.net.readNet(str(plymouth_net), withInternal=True)
+    lm = LaneMap.from_net(net)
+    lanes = _passenger_lanes(net)
+    rng = np.random.default_rng(7)
+    x0, y0, x1, y1 = net.getBoundary()
+    n = 250
+    xb = rng.uniform(x0 - 50, x1 + 50, n)
+    yb = rng.uniform(y0 - 50, y1 + 50, n)
+    s = rng.integers(0, len(lm.seg_lane), n)
+    u = rng.uniform(size=n)
+    pn = lm.seg_a_m[s] + u[:, None] * (lm.seg_b_m[s] - lm.seg_a_m[s]) + rng.normal(0, 5, (n, 2))
+    x = np.r_[xb, pn[:, 0]]
+    y = np.r_[yb, pn[:, 1]]
+    q = lm.nearest(x, y)
+    max_dd = max_da = 0.0
+    for i in range(len(x)):
+        dmin, ties, every = _brute_force(lanes, x[i], y[i])
+        lid = lm.lane_ids[q.lane[i]]
+        max_dd = max(max_dd, abs(q.distance_m[i] - dmin))
+        assert lid in ties, (i, lid, ties)
+        pos, dist = every[lid][1], every[lid][2]
+        assert abs(dist - q.distance_m[i]) < 1e-6
+        max_da = max(max_da, abs(pos - q.along_m[i]))
+        assert abs(abs(q.lateral_m[i]) - q.distance_m[i]) < 1e-9
+        assert q.width_m[i] == net.getLane(lid).getWidth()
+    assert max_dd < 1e-6
+    assert max_da < 1e-6
+
+
+def test_lane_arrays_match_sumolib(plymouth_net):
+    net = sumolib.net.readNet(str(plymouth_net), withInternal=True)
+    lm = LaneMap.from_net(net)
+    lanes = _passenger_lanes(net)
+    assert sorted(lm.lane_ids.tolist()) == sorted(l.getID() for l in lanes)
+    for lane in lanes[::7]:
+        i = lm.lane_index(lane.getID())
+        assert lm.width_m[i] == lane.getWidth()
+        assert lm.length_m[i] == lane.getLength()
+        assert lm.internal[i] == (lane.getEdge().getFunction() == "internal")
+        segs = np.flatnonzero(lm.seg_lane == i)
+        shape = np.asarray(lane.getShape())
+        np.testing.assert_allclose(lm.seg_a_m[segs[0]], shape[0])
+        np.testing.assert_allclose(lm.seg_b_m[segs[-1]], shape[-1])
+        assert lm.seg_s0_m[segs[0]] == 0.0
+    assert lm.seg_a_m.shape == lm.seg_b_m.shape == (len(lm.seg_lane), 2)
+    assert lm.seg_a_m.dtype == np.float64
+
+
+def test_vclass_and_internal_filters(plymouth_net):
+    net = sumolib.net.readNet(str(plymouth_net), withInternal=True)
+    every = [l for e in net.getEdges() for l in e.getLanes()]
+    assert any(not l.allows("passenger") for l in every)  # the fixture has sidewalks
+    lm = LaneMap.from_net(plymouth_net)  # from a path
+    assert all(net.getLane(lid).allows("passenger") for lid in lm.lane_ids)
+    assert lm.internal.any()
+    ped = LaneMap.from_net(net, vclass="pedestrian")
+    assert all(net.getLane(lid).allows("pedestrian") for lid in ped.lane_ids)
+    assert set(ped.lane_ids) != set(lm.lane_ids)
+    no_int = LaneMap.from_net(plymouth_net, include_internal=False)
+    assert not any(lid.startswith(":") for lid in no_int.lane_ids)
+    assert not no_int.internal.any()
+    assert len(no_int.lane_ids) < len(lm.lane_ids)
+
+
+# ---------------------------------------------------------------- known geometry
+
+def test_grid_heading_lateral_width(grid_net):
+    net = sumolib.net.readNet(str(grid_net), withInternal=True)
+    lm = LaneMap.from_net(net)
+    assert np.all(lm.width_m == 3.5)  # sidewalks (2 m) excluded
+    rng = np.random.default_rng(3)
+    checked = set()
+    for edge in net.getEdges():
+        if edge.getFunction() == "internal":
+            continue
+        (fx, fy, *_), (tx, ty, *_) = edge.getFromNode().getCoord(), edge.getToNode().getCoord()
+        ux, uy = (tx - fx) / 100.0, (ty - fy) / 100.0  # unit direction of travel
+        expected_heading = {(0, 1): 0.0, (1, 0): 90.0, (0, -1): 180.0, (-1, 0): 270.0}[
+            (round(ux), round(uy))]
+        lane = [l for l in edge.getLanes() if l.allows("passenger")][0]
+        shape = np.asarray(lane.getShape())
+        s = rng.uniform(0.2, 0.8, 4) * lane.getLength()
+        pts = shape[0] + s[:, None] * np.array([ux, uy])
+        off = np.array([1.0, -1.0, 0.5, -0.5])
+        left = np.array([-uy, ux])  # direction of travel rotated 90 deg counter-clockwise
+        q = lm.nearest(*(pts + off[:, None] * left).T)
+        assert list(lm.lane_ids[q.lane]) == [lane.getID()] * 4
+        np.testing.assert_allclose(q.lateral_m, off, atol=1e-9)
+        np.testing.assert_allclose(q.distance_m, np.abs(off), atol=1e-9)
+        np.testing.assert_allclose(q.heading_deg, expected_heading, atol=1e-9)
+        np.testing.assert_allclose(q.along_m, s, atol=1e-6)
+        np.testing.assert_allclose(q.width_m, 3.5)
+        checked.add(expected_heading)
+    assert checked == {0.0, 90.0, 180.0, 270.0}
+
+
+def test_hand_made_lane_along_with_length_factor():
+    # L-shaped lane: east 10 m then north 10 m; SUMO length 40 -> lane positions x2
+    lm = LaneMap(["a_0"], [3.0], [40.0], [np.array([[0, 0], [10, 0], [10, 10]], float)])
+    q = lm.nearest(np.array([5.0, 11.0, -3.0, 10.0]), np.array([1.0, 5.0, -4.0, 14.0]))
+    np.testing.assert_allclose(q.along_m, [10.0, 30.0, 0.0, 40.0])
+    np.testing.assert_allclose(q.lateral_m, [1.0, -1.0, -5.0, 4.0])  # left of travel > 0
+    np.testing.assert_allclose(q.heading_deg, [90.0, 0.0, 90.0, 0.0])
+    np.testing.assert_allclose(q.distance_m, [1.0, 1.0, 5.0, 4.0])
+    np.testing.assert_array_equal(q.width_m, 3.0)
+
+
+def test_exact_when_first_pass_is_not_enough():
+    # 60 overlapping lanes in a small area with k=1: forces the re-query rounds
+    rng = np.random.default_rng(11)
+    shapes = [rng.uniform(0, 30, (rng.integers(2, 6), 2)) for _ in range(60)]
+    lm = LaneMap([f"l{i}_0" for i in range(60)], np.full(60, 3.2), None, shapes, k=1, piece_m=2.0)
+    x, y = rng.uniform(-20, 50, (2, 2000))
+    q = lm.nearest(x, y)
+    a, b = lm.seg_a_m, lm.seg_b_m
+    d = b - a
+    t = np.clip(((x[:, None] - a[:, 0]) * d[:, 0] + (y[:, None] - a[:, 1]) * d[:, 1])
+                / (d ** 2).sum(1), 0, 1)
+    dist = np.hypot(x[:, None] - a[:, 0] - t * d[:, 0], y[:, None] - a[:, 1] - t * d[:, 1])
+    np.testing.assert_allclose(q.distance_m, dist.min(1), atol=1e-9)
+    best = dist.min(1)
+    # the chosen lane attains the minimum (same lane or a tie)
+    chosen = np.where(lm.seg_lane[None, :] == q.lane[:, None], dist, np.inf).min(1)
+    np.testing.assert_allclose(chosen, best, atol=1e-9)
+
+
+# ---------------------------------------------------------------- API behaviour
+
+def test_max_dist_and_shapes(grid_net):
+    lm = LaneMap.from_net(grid_net)
+    x = np.array([[50.0, 5000.0, 50.0], [np.nan, 101.0, 60.0]])
+    y = np.array([[-1.0, 5000.0, 30.0], [0.0, 50.0, -1.6]])
+    full = lm.nearest(x, y)
+    near = lm.nearest(x, y, max_dist_m=5.0)
+    for field in ("lane", "distance_m", "lateral_m", "along_m", "heading_deg", "width_m"):
+        assert getattr(full, field).shape == (2, 3)
+        assert getattr(near, field).shape == (2, 3)
+    within = np.isfinite(x) & (full.distance_m <= 5.0)
+    assert within[0, 0] and not within[0, 1] and not within[0, 2]
+    np.testing.assert_array_equal(near.lane[within], full.lane[within])
+    np.testing.assert_array_equal(near.distance_m[within], full.distance_m[within])
+    assert np.all(near.lane[~within] == -1)
+    assert np.all(np.isinf(near.distance_m[~within]))
+    for field in ("lateral_m", "along_m", "heading_deg", "width_m"):
+        assert np.all(np.isnan(getattr(near, field)[~within]))
+    assert full.lane[1, 0] == -1 and np.isinf(full.distance_m[1, 0])  # NaN point
+    assert np.isfinite(full.distance_m[0, 1])  # far point still matched without max_dist
+    # scalars and 3-D input agree with the flat query
+    s = lm.nearest(50.0, -1.0)
+    assert s.lane.shape == () and int(s.lane) == full.lane[0, 0]
+    rng = np.random.default_rng(0)
+    x3, y3 = rng.uniform(-50, 250, (2, 4, 5, 6))
+    q3 = lm.nearest(x3, y3)
+    qf = lm.nearest(x3.ravel(), y3.ravel())
+    assert q3.lane.shape == (4, 5, 6)
+    np.testing.assert_array_equal(q3.lane.ravel(), qf.lane)
+    np.testing.assert_array_equal(q3.along_m.ravel(), qf.along_m)
+
+
+def test_lanes_within_matches_brute_force(plymouth_net):
+    net = sumolib.net.readNet(str(plymouth_net), withInternal=True)
+    lm = LaneMap.from_net(net)
+    lanes = _passenger_lanes(net)
+    rng = np.random.default_rng(5)
+    x0, y0, x1, y1 = net.getBoundary()
+    for x, y, r in zip(rng.uniform(x0, x1, 20), rng.uniform(y0, y1, 20), rng.uniform(0, 60, 20)):
+        got = set(lm.lane_ids[lm.lanes_within(x, y, r)])
+        want = {l.getID() for l in lanes if l.getClosestLanePosAndDist((x, y))[1] <= r}
+        assert got == want
+    assert lm.lanes_within(x0 - 1e4, y0 - 1e4, 1.0).size == 0
+
+
+def test_lane_index_and_errors(grid_net, tmp_path):
+    lm = LaneMap.from_net(grid_net)
+    for i in (0, len(lm.lane_ids) - 1):
+        assert lm.lane_index(lm.lane_ids[i]) == i
+    with pytest.raises(UnknownLaneError, match="not in the LaneMap") as err:
+        lm.lane_index("no_such_lane_0")
+    assert isinstance(err.value, KeyError) and isinstance(err.value, IclError)
+    with pytest.raises(DataError, match="not found"):
+        LaneMap.from_net(tmp_path / "missing.net.xml")
+    with pytest.raises(IclError, match="vclass"):
+        LaneMap.from_net(grid_net, vclass="no_such_class")
