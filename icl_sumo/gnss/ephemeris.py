@@ -1,0 +1,348 @@
+"""GPS satellite positions and clocks from broadcast ephemeris (RINEX 2 nav) or a YUMA almanac.
+
+Algorithm: IS-GPS-200 (Rev. N, 20.3.3.4.3, Table 20-IV): mean motion, Kepler's equation
+(Newton iterations), true anomaly, second-harmonic corrections (Cuc/Cus, Crc/Crs,
+Cic/Cis), rotation to ECEF with the corrected longitude of the ascending node; satellite
+clock (20.3.3.3.3.1) ``dt_sv = af0 + af1 (t - toc) + af2 (t - toc)^2 + dt_r`` with the
+relativistic term ``dt_r = F e sqrt(A) sin(E)``, minus ``T_GD`` for a single-frequency
+L1 C/A user (20.3.3.3.3.2).
+
+Signal travel time: when a receiver position is given, the satellite position is taken
+at the transmission time ``t - tau`` (tau = range / c, iterated) and rotated by the Earth
+rotation during tau (Sagnac), i.e. expressed in the ECEF frame at the reception time.
+The simulator uses ONE reference receiver point (the city centre) for all vehicles: a
+receiver 10 km away has a travel time differing by at most ~33 us, so its satellite
+position is off by <= 0.13 m (satellite motion 3.9 km/s) plus <= 0.07 m (Earth rotation),
+well below the modelled errors; the same positions are used to generate and to solve the
+pseudo-ranges, so the simulation stays self-consistent to the millimetre.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from .time import SECONDS_PER_WEEK, gps_datetime_to_s, gps_s_to_utc
+
+MU_M3_S2 = 3.986005e14  # WGS 84 gravitational constant (IS-GPS-200)
+OMEGA_E_RAD_S = 7.2921151467e-5  # WGS 84 Earth rotation rate
+C_MPS = 299792458.0
+F_REL = -4.442807633e-10  # relativistic constant [s / sqrt(m)]
+WGS84_A_M = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+
+_KEPLER_FIELDS = (
+    "sqrtA", "e", "M0", "DeltaN", "Omega0", "OmegaDot", "i0", "IDOT", "omega",
+    "Cuc", "Cus", "Crc", "Crs", "Cic", "Cis",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SatStates:
+    """States of ``S`` satellites at one epoch.
+
+    ``prn[S]`` (int), ``ecef_m[S,3]`` (at transmission, in the ECEF frame of the
+    reception time if a receiver position was given), ``clock_s[S]`` broadcast satellite
+    clock offset incl. relativistic term, minus T_GD (add ``c * clock_s`` to a raw
+    pseudo-range to correct it), ``rel_s[S]`` the relativistic part, ``age_s[S]`` time
+    since the record's reference epoch, ``tx_gps_s[S]`` transmission time.
+    """
+
+    prn: np.ndarray
+    ecef_m: np.ndarray
+    clock_s: np.ndarray
+    rel_s: np.ndarray
+    age_s: np.ndarray
+    tx_gps_s: np.ndarray
+
+
+def kepler_positions(el: dict, tk_s: np.ndarray, *, harmonics: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """IS-GPS-200 Table 20-IV for arrays of elements ``el[name][S]`` and ``tk_s[S]``.
+
+    ``Omega0`` is the longitude of the ascending node at the start of the week of
+    ``toe``; ``el['toe_tow_s']`` the time of week of the reference epoch.
+    Returns ``(ecef_m[S,3], E_rad[S])`` in the ECEF frame at the time ``toe + tk``.
+    """
+    a = el["sqrtA"] ** 2
+    n = np.sqrt(MU_M3_S2 / a**3) + el["DeltaN"]
+    m = el["M0"] + n * tk_s
+    e = el["e"]
+    big_e = m.copy()
+    for _ in range(30):
+        d = (big_e - e * np.sin(big_e) - m) / (1.0 - e * np.cos(big_e))
+        big_e = big_e - d
+        if np.all(np.abs(d) < 1e-15):
+            break
+    nu = np.arctan2(np.sqrt(1.0 - e * e) * np.sin(big_e), np.cos(big_e) - e)
+    phi = nu + el["omega"]
+    if harmonics:
+        s2, c2 = np.sin(2 * phi), np.cos(2 * phi)
+        du = el["Cus"] * s2 + el["Cuc"] * c2
+        dr = el["Crs"] * s2 + el["Crc"] * c2
+        di = el["Cis"] * s2 + el["Cic"] * c2
+    else:
+        du = dr = di = 0.0
+    u = phi + du
+    r = a * (1.0 - e * np.cos(big_e)) + dr
+    inc = el["i0"] + di + el["IDOT"] * tk_s
+    xp, yp = r * np.cos(u), r * np.sin(u)
+    om = el["Omega0"] + (el["OmegaDot"] - OMEGA_E_RAD_S) * tk_s - OMEGA_E_RAD_S * el["toe_tow_s"]
+    co, so, ci = np.cos(om), np.sin(om), np.cos(inc)
+    ecef = np.stack([xp * co - yp * ci * so, xp * so + yp * ci * co, yp * np.sin(inc)], axis=-1)
+    return ecef, big_e
+
+
+def _rotate_z(ecef_m: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """Rotate ECEF vectors about z by ``-angle`` (frame rotation by +angle)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    x, y = ecef_m[..., 0], ecef_m[..., 1]
+    return np.stack([c * x + s * y, -s * x + c * y, ecef_m[..., 2]], axis=-1)
+
+
+class _OrbitSource:
+    """Shared record selection and travel-time handling for ephemeris and almanac."""
+
+    path: Path
+    prn: np.ndarray  # [R] per record
+    ref_gps_s: np.ndarray  # [R] toe (or toa) in GPS seconds
+    toc_gps_s: np.ndarray  # [R]
+    healthy: np.ndarray  # [R]
+    max_age_s: float
+    harmonics: bool
+    el: dict
+
+    # -- record selection -------------------------------------------------------------
+    def covered_interval(self) -> tuple[float, float]:
+        """``(first, last)`` GPS seconds at which at least one healthy record is valid."""
+        ok = self.healthy
+        return float(self.ref_gps_s[ok].min() - self.max_age_s), float(self.ref_gps_s[ok].max() + self.max_age_s)
+
+    def _covered_text(self) -> str:
+        lo, hi = self.covered_interval()
+        f = "%Y-%m-%dT%H:%M:%SZ"
+        return f"{gps_s_to_utc(lo).strftime(f)} .. {gps_s_to_utc(hi).strftime(f)}"
+
+    def select(self, t_gps_s: float, min_sats: int = 4) -> np.ndarray:
+        """Record index per satellite: healthy, ``|t - toe| <= max_age_s``, closest toe.
+
+        Returns record indices sorted by PRN. Fewer than ``min_sats`` -> DataError.
+        """
+        age = np.abs(t_gps_s - self.ref_gps_s)
+        ok = self.healthy & (age <= self.max_age_s)
+        idx = np.flatnonzero(ok)
+        if idx.size:
+            order = np.lexsort((age[idx], self.prn[idx]))
+            idx = idx[order]
+            _, first = np.unique(self.prn[idx], return_index=True)
+            idx = idx[first]
+        if idx.size < min_sats:
+            when = gps_s_to_utc(t_gps_s).strftime("%Y-%m-%dT%H:%M:%SZ")
+            raise DataError(
+                f"{self.path.name} has no valid orbits for {when} (it covers {self._covered_text()}); "
+                f"set gnss.start_utc inside that interval or gnss.ephemeris_file to a file for that date"
+            )
+        return idx
+
+    # -- states -----------------------------------------------------------------------
+    def _states_at(self, idx: np.ndarray, t_tx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        el = {k: v[idx] for k, v in self.el.items()}
+        tk = t_tx - self.ref_gps_s[idx]
+        pos, big_e = kepler_positions(el, tk, harmonics=self.harmonics)
+        rel = F_REL * el["e"] * el["sqrtA"] * np.sin(big_e)
+        dtc = t_tx - self.toc_gps_s[idx]
+        clk = el["af0"] + el["af1"] * dtc + el["af2"] * dtc**2 + rel - el["tgd"]
+        return pos, clk, rel
+
+    def sat_states(self, t_gps_s: float, *, rx_ecef_m=None, prns=None) -> SatStates:
+        """Satellite states at reception time ``t_gps_s`` (GPS seconds).
+
+        ``rx_ecef_m[3]``: a reference receiver; then positions are at the transmission
+        time and rotated into the ECEF frame of the reception time. ``prns``: restrict to
+        these satellites (those without a valid record are left out).
+        """
+        idx = self.select(t_gps_s)
+        if prns is not None:
+            idx = idx[np.isin(self.prn[idx], np.asarray(prns))]
+        t = np.full(idx.size, float(t_gps_s))
+        if rx_ecef_m is None:
+            pos, clk, rel = self._states_at(idx, t)
+            return SatStates(self.prn[idx].copy(), pos, clk, rel, t - self.ref_gps_s[idx], t)
+        rx = np.asarray(rx_ecef_m, float).reshape(3)
+        tau = np.full(idx.size, 0.075)
+        for _ in range(4):
+            pos, clk, rel = self._states_at(idx, t - tau)
+            rot = _rotate_z(pos, OMEGA_E_RAD_S * tau)
+            tau_new = np.linalg.norm(rot - rx, axis=-1) / C_MPS
+            if np.max(np.abs(tau_new - tau)) < 1e-12:
+                tau = tau_new
+                break
+            tau = tau_new
+        pos, clk, rel = self._states_at(idx, t - tau)
+        rot = _rotate_z(pos, OMEGA_E_RAD_S * tau)
+        return SatStates(self.prn[idx].copy(), rot, clk, rel, t - self.ref_gps_s[idx], t - tau)
+
+
+class Ephemeris(_OrbitSource):
+    """Broadcast ephemeris records of a RINEX 2 GPS navigation file.
+
+    ``klobuchar_alpha[4]``, ``klobuchar_beta[4]`` from the header (ION ALPHA / ION BETA),
+    None when the header has none. ``max_age_s`` default 2 h (records every 2 h, 4 h fit).
+    """
+
+    def __init__(self, path: Path, records: dict, alpha, beta, max_age_s: float = 7200.0):
+        self.path = Path(path)
+        self.prn = records["prn"]
+        self.ref_gps_s = records["toe_gps_s"]
+        self.toc_gps_s = records["toc_gps_s"]
+        self.healthy = records["health"] == 0
+        self.max_age_s = float(max_age_s)
+        self.harmonics = True
+        self.el = {k: records[k] for k in _KEPLER_FIELDS + ("toe_tow_s", "af0", "af1", "af2", "tgd")}
+        self.klobuchar_alpha = alpha
+        self.klobuchar_beta = beta
+
+    @classmethod
+    def from_rinex(cls, path: str | Path, max_age_s: float = 7200.0) -> "Ephemeris":
+        """Read a RINEX 2 GPS nav file with georinex (xarray -> numpy records)."""
+        import georinex
+
+        path = Path(path)
+        try:
+            ds = georinex.load(str(path))
+        except Exception as exc:  # georinex raises many kinds on bad files
+            raise DataError(f"cannot read RINEX navigation file {path}: {exc} (give a RINEX 2/3 GPS nav file)") from exc
+        if "sqrtA" not in ds:
+            raise DataError(f"{path} has no GPS ephemeris records (give a GPS RINEX navigation file)")
+        sv = np.asarray(ds["sv"].values).astype(str)
+        gps_cols = np.array([s.startswith("G") for s in sv])
+        toc = gps_datetime_to_s(ds["time"].values)  # [T]
+        sqrt_a = ds["sqrtA"].values[:, gps_cols]
+        ti, si = np.nonzero(np.isfinite(sqrt_a))
+
+        def col(name):
+            return np.asarray(ds[name].values[:, gps_cols][ti, si], float)
+
+        names = {
+            "sqrtA": "sqrtA", "e": "Eccentricity", "M0": "M0", "DeltaN": "DeltaN", "Omega0": "Omega0",
+            "OmegaDot": "OmegaDot", "i0": "Io", "IDOT": "IDOT", "omega": "omega", "Cuc": "Cuc", "Cus": "Cus",
+            "Crc": "Crc", "Crs": "Crs", "Cic": "Cic", "Cis": "Cis", "af0": "SVclockBias", "af1": "SVclockDrift",
+            "af2": "SVclockDriftRate", "tgd": "TGD", "health": "health",
+        }  # fmt: skip
+        rec = {k: col(v) for k, v in names.items()}
+        rec["tgd"] = np.nan_to_num(rec["tgd"])
+        rec["prn"] = np.array([int(s[1:]) for s in sv[gps_cols][si]], dtype=np.int64)
+        rec["toc_gps_s"] = toc[ti]
+        rec["toe_tow_s"] = col("Toe")
+        rec["toe_gps_s"] = col("GPSWeek") * SECONDS_PER_WEEK + rec["toe_tow_s"]
+        # GPSWeek is the week of toe; guard against a week number off by one at a week end
+        off = rec["toe_gps_s"] - rec["toc_gps_s"]
+        rec["toe_gps_s"] -= np.round(off / SECONDS_PER_WEEK) * SECONDS_PER_WEEK
+        iono = ds.attrs.get("ionospheric_corr_GPS")
+        alpha = beta = None
+        if iono is not None and len(iono) >= 8:
+            alpha, beta = np.asarray(iono[:4], float), np.asarray(iono[4:8], float)
+        return cls(path, rec, alpha, beta, max_age_s)
+
+
+class Almanac(_OrbitSource):
+    """GPS almanac (YUMA format): reduced Kepler elements, no harmonic corrections.
+
+    The 10-bit week number is resolved to the most recent rollover not in the future
+    (``week_rollovers`` overrides). ``max_age_s`` default 7 days (almanac positions
+    degrade to km-level within days).
+    """
+
+    def __init__(self, path: Path, records: dict, max_age_s: float = 7 * 86400.0):
+        self.path = Path(path)
+        self.prn = records["prn"]
+        self.ref_gps_s = records["toa_gps_s"]
+        self.toc_gps_s = records["toa_gps_s"]
+        self.healthy = records["health"] == 0
+        self.max_age_s = float(max_age_s)
+        self.harmonics = False
+        self.el = {k: records[k] for k in _KEPLER_FIELDS + ("toe_tow_s", "af0", "af1", "af2", "tgd")}
+
+    @classmethod
+    def from_yuma(cls, path: str | Path, week_rollovers: int | None = None, max_age_s: float = 7 * 86400.0) -> "Almanac":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise DataError(f"cannot read almanac {path}: {exc} (give a YUMA almanac file)") from exc
+        keys = {
+            "ID": "prn", "Health": "health", "Eccentricity": "e", "Time of Applicability": "toa",
+            "Orbital Inclination": "i0", "Rate of Right Ascen": "OmegaDot", "SQRT(A)": "sqrtA",
+            "Right Ascen at Week": "Omega0", "Argument of Perigee": "omega", "Mean Anom": "M0",
+            "Af0": "af0", "Af1": "af1", "week": "week",
+        }  # fmt: skip
+        blocks = [b for b in re.split(r"\*{4,}[^\n]*\n", text) if ":" in b]
+        rows = []
+        for b in blocks:
+            row = {}
+            for line in b.splitlines():
+                if ":" not in line:
+                    continue
+                name, val = line.split(":", 1)
+                name = name.strip()
+                for k, v in keys.items():
+                    if name.startswith(k):
+                        row[v] = float(val.strip())
+                        break
+            if "sqrtA" in row:
+                rows.append(row)
+        if not rows:
+            raise DataError(f"{path} holds no YUMA almanac records (give a YUMA almanac file)")
+        rec = {k: np.array([r.get(k, 0.0) for r in rows], float) for k in keys.values()}
+        week10 = rec["week"].astype(np.int64) % 1024
+        if week_rollovers is None:
+            now_week = (datetime.now(timezone.utc) - datetime(1980, 1, 6, tzinfo=timezone.utc)).days // 7
+            week_rollovers = int((now_week - week10.max()) // 1024)
+        week = week10 + 1024 * week_rollovers
+        out = {k: rec[k] for k in ("sqrtA", "e", "M0", "Omega0", "OmegaDot", "i0", "omega", "af0", "af1")}
+        zeros = np.zeros(len(rows))
+        out.update({k: zeros for k in ("DeltaN", "IDOT", "Cuc", "Cus", "Crc", "Crs", "Cic", "Cis", "af2", "tgd")})
+        out["prn"] = rec["prn"].astype(np.int64)
+        out["health"] = rec["health"]
+        out["toe_tow_s"] = rec["toa"]
+        out["toa_gps_s"] = week * SECONDS_PER_WEEK + rec["toa"]
+        return cls(path, out, max_age_s)
+
+
+# ---------------------------------------------------------------------------------------
+def ecef_to_geodetic(ecef_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """WGS 84 ECEF ``[..., 3]`` -> (lon_deg, lat_deg, h_m) (iterative, mm accuracy)."""
+    e = np.asarray(ecef_m, float)
+    x, y, z = e[..., 0], e[..., 1], e[..., 2]
+    e2 = WGS84_F * (2 - WGS84_F)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1 - e2))
+    h = np.zeros_like(p)
+    for _ in range(8):
+        n = WGS84_A_M / np.sqrt(1 - e2 * np.sin(lat) ** 2)
+        h = p / np.cos(lat) - n
+        lat = np.arctan2(z, p * (1 - e2 * n / (n + h)))
+    return np.degrees(np.arctan2(y, x)), np.degrees(lat), h
+
+
+def elevation_azimuth(rx_ecef_m, sat_ecef_m) -> tuple[np.ndarray, np.ndarray]:
+    """Elevation and azimuth [deg] of satellites ``[S,3]`` seen from receivers ``[N,3]``.
+
+    Returns ``(el_deg[N,S], az_deg[N,S])``; azimuth clockwise from north in [0, 360).
+    """
+    rx = np.atleast_2d(np.asarray(rx_ecef_m, float))
+    sat = np.asarray(sat_ecef_m, float)
+    lon, lat, _ = ecef_to_geodetic(rx)
+    lam, phi = np.radians(lon), np.radians(lat)
+    sl, cl, sp, cp = np.sin(lam), np.cos(lam), np.sin(phi), np.cos(phi)
+    d = sat[None, :, :] - rx[:, None, :]
+    de = -sl[:, None] * d[..., 0] + cl[:, None] * d[..., 1]
+    dn = -sp[:, None] * cl[:, None] * d[..., 0] - sp[:, None] * sl[:, None] * d[..., 1] + cp[:, None] * d[..., 2]
+    du = cp[:, None] * cl[:, None] * d[..., 0] + cp[:, None] * sl[:, None] * d[..., 1] + sp[:, None] * d[..., 2]
+    el = np.degrees(np.arctan2(du, np.hypot(de, dn)))
+    az = np.degrees(np.arctan2(de, dn)) % 360.0
+    return el, az
