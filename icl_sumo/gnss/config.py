@@ -1,0 +1,78 @@
+"""Settings of the GNSS simulation (section ``gnss`` of a scenario).
+
+Error budget (1-sigma, metres; single-frequency L1 C/A, broadcast corrections applied):
+
+=============================  =========  ===========  =========================================
+component                      default    correlation  source
+=============================  =========  ===========  =========================================
+satellite clock + orbit        1.0        GM, 2 h      GPS SPS Performance Standard 2008/2020:
+                                                       SIS URE <= 7.8 m 95 %, observed ~0.6-1 m
+                                                       RMS (2015); Kaplan & Hegarty 2017 Tab. 7.x
+ionosphere residual            50 % of    GM, 30 min   Klobuchar removes ~50 % RMS (Klobuchar
+                               Klobuchar                1987; IS-GPS-200 20.3.3.5.2.5)
+troposphere zenith residual    0.1        GM, 1 h      model residual 0.1-0.2 m zenith (Misra &
+                               x mapping               Enge 2011 Sec. 5.3), mapping 1/sin-like
+receiver noise (zenith)        0.5        white        low-cost code noise 0.25-1 m
+multipath (zenith)             0.8        GM, 15 s     urban multipath 0.5-2 m (Kaplan Tab. 7.x)
+=============================  =========  ===========  =========================================
+
+Non-common sigmas grow with elevation as ``sqrt(0.5 + 0.5 / sin^2 el)`` (= 1 at zenith,
+4.1 at 10 deg; the RTKLIB-style ``a^2 + b^2/sin^2 el`` with a = b). The resulting UERE is
+~2-4 m and a single receiver's horizontal error a few metres (GPS SPS: <= 9 m 95 %).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import param
+from .receiver import ReceiverConfig
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    """GNSS simulation settings. Simulated time ``t_s`` = 0 maps onto ``start_utc``."""
+
+    start_utc: str = param(
+        "2015-10-07T11:30:00Z", doc="UTC of simulated t=0 (07:30 EDT = 11:30 UTC, inside gnss/brdc2800.15n)"
+    )
+    ephemeris_file: str = param("gnss/brdc2800.15n", doc="RINEX 2 GPS nav file, relative to the data folder")
+    epoch_rate_hz: float = param(10.0, lo=0.01, hi=100.0, doc="GNSS epochs per second (SUMO step 0.1 s)")
+    elevation_mask_deg: float = param(10.0, lo=0.0, hi=60.0, doc="satellites below this elevation are not used")
+    # switches
+    zero_noise: bool = param(False, doc="all errors zero (pseudo-ranges = geometric range + receiver clock)")
+    common_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every common (satellite) error")
+    noncommon_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every receiver noise / multipath error")
+    # common errors
+    sat_clock_orbit_sigma_m: float = param(1.0, lo=0.0, doc="satellite clock+orbit residual 1-sigma [m] (SIS URE)")
+    sat_clock_orbit_tau_s: float = param(7200.0, lo=1.0, doc="its Gauss-Markov correlation time [s]")
+    iono_residual_fraction: float = param(0.5, lo=0.0, hi=2.0, doc="1-sigma iono residual as a fraction of Klobuchar")
+    iono_tau_s: float = param(1800.0, lo=1.0, doc="iono residual correlation time [s]")
+    tropo_zenith_sigma_m: float = param(0.1, lo=0.0, doc="troposphere zenith residual 1-sigma [m]")
+    tropo_tau_s: float = param(3600.0, lo=1.0, doc="troposphere residual correlation time [s]")
+    gradient_sigma_m_per_km: float = param(0.0, lo=0.0, doc="spatial gradient of the common error [m/km] (0 = uniform)")
+    # non-common errors
+    noise_sigma_m: float = param(0.5, lo=0.0, doc="white receiver code noise at zenith, 1-sigma [m]")
+    multipath_sigma_m: float = param(0.8, lo=0.0, doc="multipath at zenith, 1-sigma [m]")
+    multipath_tau_s: float = param(15.0, lo=0.01, doc="multipath Gauss-Markov correlation time [s]")
+    rx_clock_h0: float = param(2e-19, lo=0.0, doc="true receiver clock Allan h0 [s] (TCXO)")
+    rx_clock_h_2: float = param(2e-20, lo=0.0, doc="true receiver clock Allan h-2 [1/s] (TCXO)")
+    rx_clock_bias0_sigma_m: float = param(3.0e4, lo=0.0, doc="initial receiver clock bias 1-sigma [m] (100 us)")
+    rx_clock_drift0_sigma_mps: float = param(100.0, lo=0.0, doc="initial receiver clock drift 1-sigma [m/s] (0.3 ppm)")
+    # receiver solution
+    receiver_kind: str = param("ekf", choices=("ekf", "wls"), doc="each vehicle's own fix: the paper's EKF or WLS")
+    kf_accel_psd_m2_s3: float = param(1.0, lo=0.0, doc="EKF horizontal acceleration PSD [m^2/s^3]")
+    kf_clock_h0: float = param(2e-19, lo=0.0, doc="EKF clock model Allan h0 [s]")
+    kf_clock_h_2: float = param(2e-20, lo=0.0, doc="EKF clock model Allan h-2 [1/s]")
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.epoch_rate_hz
+
+    def receiver_config(self) -> ReceiverConfig:
+        return ReceiverConfig(
+            kind=self.receiver_kind,
+            accel_psd_m2_s3=self.kf_accel_psd_m2_s3,
+            clock_h0=self.kf_clock_h0,
+            clock_h_2=self.kf_clock_h_2,
+        )

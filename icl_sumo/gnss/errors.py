@@ -1,0 +1,214 @@
+"""Pseudo-range error processes: common (per satellite) and non-common (per receiver).
+
+All correlated errors are first-order Gauss-Markov processes, discretised exactly::
+
+    x_{k+1} = phi x_k + sqrt(1 - phi^2) sigma w_k,   phi = exp(-dt / tau),  w ~ N(0, 1)
+
+A process that starts (a satellite rises, a vehicle appears) is drawn from its stationary
+prior N(0, sigma^2), which is the same formula with phi = 0. Random numbers are drawn in
+a deterministic order (satellites by PRN, vehicles in the order given), one normal array
+per step, so a seeded run is reproducible to the bit.
+
+Common error of satellite s (the same for every receiver in the city)::
+
+    C_s = clock_orbit_s + frac_s * I_klob(el_s, az_s, t) + T_zen * m(el_s)
+
+with ``I_klob`` the Klobuchar L1 delay (IS-GPS-200 20.3.3.5.2.5, evaluated at the city
+reference point, obliquity factor included), ``frac_s`` a GM of 1-sigma
+``iono_residual_fraction``, ``T_zen`` one zenith troposphere residual GM shared by all
+satellites and ``m`` the Black & Eisner mapping ``1.001 / sqrt(0.002001 + sin^2 el)``.
+An optional spatial gradient adds ``g_s . (p - p_ref)`` (GM with 1-sigma
+``gradient_sigma_m_per_km`` per axis), off by default.
+
+Non-common error of receiver i, satellite s: ``f(el) (noise sigma_n w + multipath
+sigma_mp m_is)`` with ``m_is`` a unit-variance GM (tau = ``multipath_tau_s``) and
+``f(el) = sqrt(0.5 + 0.5 / sin^2 el)``; plus the receiver clock (bias, drift) as the
+two-state clock model driven by the Allan parameters h0, h-2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import GnssConfig
+from .receiver import C_MPS
+
+MAX_PRN = 32
+
+
+def gm_phi(dt_s, tau_s) -> np.ndarray:
+    """Gauss-Markov transition ``exp(-dt/tau)``."""
+    return np.exp(-np.asarray(dt_s, float) / np.asarray(tau_s, float))
+
+
+def elevation_factor(el_deg) -> np.ndarray:
+    """Non-common sigma multiplier ``sqrt(0.5 + 0.5/sin^2 el)`` (1 at zenith)."""
+    s = np.sin(np.radians(np.clip(np.asarray(el_deg, float), 1.0, 90.0)))
+    return np.sqrt(0.5 + 0.5 / s**2)
+
+
+def tropo_mapping(el_deg) -> np.ndarray:
+    """Black & Eisner (1984) troposphere mapping ``1.001 / sqrt(0.002001 + sin^2 el)``."""
+    s = np.sin(np.radians(np.asarray(el_deg, float)))
+    return 1.001 / np.sqrt(0.002001 + s**2)
+
+
+def klobuchar_delay_m(alpha, beta, lat_deg: float, lon_deg: float, el_deg, az_deg, t_gps_s: float) -> np.ndarray:
+    """Klobuchar L1 ionospheric delay [m] (IS-GPS-200 20.3.3.5.2.5), shape of ``el_deg``.
+
+    ``alpha[4]`` [s, s/sc, s/sc^2, s/sc^3], ``beta[4]`` [s, ...] from the nav header;
+    receiver latitude/longitude [deg]; satellite elevation/azimuth [deg]; GPS time [s].
+    """
+    e = np.asarray(el_deg, float) / 180.0  # semicircles
+    a = np.radians(np.asarray(az_deg, float))
+    phi_u, lam_u = lat_deg / 180.0, lon_deg / 180.0
+    psi = 0.0137 / (e + 0.11) - 0.022
+    phi_i = np.clip(phi_u + psi * np.cos(a), -0.416, 0.416)
+    lam_i = lam_u + psi * np.sin(a) / np.cos(phi_i * np.pi)
+    phi_m = phi_i + 0.064 * np.cos((lam_i - 1.617) * np.pi)
+    t = (4.32e4 * lam_i + t_gps_s) % 86400.0
+    amp = np.maximum(sum(alpha[n] * phi_m**n for n in range(4)), 0.0)
+    per = np.maximum(sum(beta[n] * phi_m**n for n in range(4)), 72000.0)
+    x = 2 * np.pi * (t - 50400.0) / per
+    f = 1.0 + 16.0 * (0.53 - e) ** 3
+    day = np.abs(x) < 1.57
+    delay_s = f * np.where(day, 5e-9 + amp * (1 - x**2 / 2 + x**4 / 24), 5e-9)
+    return delay_s * C_MPS
+
+
+class CommonErrorModel:
+    """Common (satellite) errors, keyed by PRN, evolving with time.
+
+    ``step(t_s, prn[S], el_deg[S], az_deg[S], t_gps_s, lat_deg, lon_deg, alpha, beta)``
+    -> ``common_m[S]`` at the city reference point; ``gradient_m_per_m[S,2]`` holds the
+    current spatial gradient in network x/y (zero unless enabled).
+    """
+
+    def __init__(self, cfg: GnssConfig, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+        self._t: float | None = None
+        # unit-variance GM states per PRN slot, NaN = not tracked
+        self._clk = np.full(MAX_PRN + 1, np.nan)
+        self._ion = np.full(MAX_PRN + 1, np.nan)
+        self._grad = np.full((MAX_PRN + 1, 2), np.nan)
+        self._trop = np.nan
+        self.components_m: dict[str, np.ndarray] = {}
+        self.gradient_m_per_m = np.zeros((0, 2))
+
+    def step(self, t_s, prn, el_deg, az_deg, t_gps_s, lat_deg, lon_deg, alpha=None, beta=None) -> np.ndarray:
+        cfg = self.cfg
+        prn = np.asarray(prn, np.int64)
+        s = prn.size
+        dt = 0.0 if self._t is None else float(t_s) - self._t
+        self._t = float(t_s)
+        # forget satellites that set
+        gone = np.ones(MAX_PRN + 1, bool)
+        gone[prn] = False
+        self._clk[gone] = np.nan
+        self._ion[gone] = np.nan
+        self._grad[gone] = np.nan
+
+        w = self.rng.standard_normal((s, 5))  # fixed draw order: [clock/orbit, iono, grad x, grad y, unused]
+        wt = self.rng.standard_normal()
+
+        def advance(state, phi, z):
+            new = ~np.isfinite(state)
+            ph = np.where(new, 0.0, phi)
+            return ph * np.where(new, 0.0, state) + np.sqrt(1.0 - ph**2) * z
+
+        self._clk[prn] = advance(self._clk[prn], gm_phi(dt, cfg.sat_clock_orbit_tau_s), w[:, 0])
+        self._ion[prn] = advance(self._ion[prn], gm_phi(dt, cfg.iono_tau_s), w[:, 1])
+        g = self._grad[prn]
+        self._grad[prn] = advance(g, gm_phi(dt, cfg.sat_clock_orbit_tau_s), w[:, 2:4])
+        self._trop = float(advance(np.array(self._trop), gm_phi(dt, cfg.tropo_tau_s), np.array(wt)))
+
+        scale = 0.0 if cfg.zero_noise else cfg.common_scale
+        clk = scale * cfg.sat_clock_orbit_sigma_m * self._clk[prn]
+        if alpha is not None and beta is not None:
+            klob = klobuchar_delay_m(alpha, beta, lat_deg, lon_deg, el_deg, az_deg, t_gps_s)
+        else:
+            klob = np.zeros(s)
+        ion = scale * cfg.iono_residual_fraction * self._ion[prn] * klob
+        trop = scale * cfg.tropo_zenith_sigma_m * self._trop * tropo_mapping(el_deg)
+        self.components_m = {"clock_orbit": clk, "iono": ion, "tropo": trop, "klobuchar": klob}
+        self.gradient_m_per_m = scale * cfg.gradient_sigma_m_per_km * 1e-3 * self._grad[prn]
+        return clk + ion + trop
+
+
+class NonCommonErrorModel:
+    """Non-common errors keyed by (vehicle id, PRN) and receiver clocks keyed by vehicle id.
+
+    ``step(t_s, vehicle_ids[V], prn[S], el_deg[S])`` -> ``(noncommon_m[V,S], clock_m[V],
+    sigma_m[V,S])`` with ``sigma_m`` the 1-sigma of the non-common error (what a receiver
+    assumes for its weights). Vehicles not passed are forgotten; a vehicle's clock and
+    multipath restart from their priors when it reappears.
+    """
+
+    def __init__(self, cfg: GnssConfig, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+        self._index: dict = {}
+        self._mp = np.zeros((0, MAX_PRN + 1))  # unit-variance multipath states, NaN = new
+        self._clk = np.zeros((0, 2))  # bias [m], drift [m/s]
+        self._t = np.zeros(0)
+
+    def _clock_q(self, dt: np.ndarray) -> np.ndarray:
+        """Per-vehicle 2x2 clock process covariance [V,2,2] (m^2, m^2/s, m^2/s^2)."""
+        sb = C_MPS**2 * self.cfg.rx_clock_h0 / 2.0
+        sd = C_MPS**2 * 2.0 * np.pi**2 * self.cfg.rx_clock_h_2
+        q = np.empty(dt.shape + (2, 2))
+        q[..., 0, 0] = sb * dt + sd * dt**3 / 3.0
+        q[..., 0, 1] = q[..., 1, 0] = sd * dt**2 / 2.0
+        q[..., 1, 1] = sd * dt
+        return q
+
+    def step(self, t_s, vehicle_ids, prn, el_deg):
+        cfg = self.cfg
+        ids = list(vehicle_ids)
+        v = len(ids)
+        prn = np.asarray(prn, np.int64)
+        s = prn.size
+        rows = np.array([self._index.get(i, -1) for i in ids], dtype=np.int64)
+        have = rows >= 0
+        mp = np.full((v, MAX_PRN + 1), np.nan)
+        clk = np.zeros((v, 2))
+        dt = np.zeros(v)
+        if np.any(have):
+            mp[have] = self._mp[rows[have]]
+            clk[have] = self._clk[rows[have]]
+            dt[have] = float(t_s) - self._t[rows[have]]
+        # satellites not tracked now are forgotten
+        keep = np.zeros(MAX_PRN + 1, bool)
+        keep[prn] = True
+        mp[:, ~keep] = np.nan
+
+        z = self.rng.standard_normal((v, s, 2))  # [white noise, multipath innovation]
+        zc = self.rng.standard_normal((v, 2))
+        # multipath GM in unit variance
+        cur = mp[:, prn]
+        new = ~np.isfinite(cur)
+        phi = np.where(new, 0.0, gm_phi(dt, cfg.multipath_tau_s)[:, None])
+        cur = phi * np.where(new, 0.0, cur) + np.sqrt(1.0 - phi**2) * z[..., 1]
+        mp[:, prn] = cur
+        # receiver clock: new vehicles from the prior, others propagated (exact 2-state model)
+        c0 = np.array([cfg.rx_clock_bias0_sigma_m, cfg.rx_clock_drift0_sigma_mps])
+        clk_new = zc * c0
+        if np.any(have):
+            d = dt[have]
+            prop = np.stack([clk[have, 0] + d * clk[have, 1], clk[have, 1]], axis=-1)
+            lq = np.linalg.cholesky(self._clock_q(d) + 1e-30 * np.eye(2))
+            clk_new[have] = prop + np.einsum("vij,vj->vi", lq, zc[have])
+        clk = clk_new
+
+        scale = 0.0 if cfg.zero_noise else cfg.noncommon_scale
+        f = elevation_factor(el_deg)[None, :]
+        err = scale * f * (cfg.noise_sigma_m * z[..., 0] + cfg.multipath_sigma_m * cur)
+        # assumed sigma (weights): the modelled one, floored at 1 cm so weights stay finite
+        sigma = np.broadcast_to(f * max(np.hypot(cfg.noise_sigma_m, cfg.multipath_sigma_m), 0.01), (v, s)).copy()
+
+        self._index = {i: k for k, i in enumerate(ids)}
+        self._mp = mp
+        self._clk = clk
+        self._t = np.full(v, float(t_s))
+        return err, clk[:, 0].copy(), sigma

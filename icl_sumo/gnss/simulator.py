@@ -1,0 +1,133 @@
+"""Per-epoch GNSS simulation: satellites, common and non-common errors, pseudo-ranges.
+
+``GnssSimulator.epoch(t_s, vehicle_ids, x_m, y_m)`` returns the pseudo-ranges of every
+vehicle to every satellite above the elevation mask at the city reference point::
+
+    pr[i, s] = || r_i - sat_s || + b_i + C_s (+ g_s . (p_i - p_ref)) + n[i, s]
+
+with the broadcast satellite clock correction already applied (so the remaining common
+error ``C_s`` is the modelled residual), ``r_i`` the vehicle on the ground at the frame's
+ground height, ``sat_s`` at transmission time in the ECEF frame of reception (travel
+time computed for the reference point, see :mod:`icl_sumo.gnss.ephemeris`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..network.geo import GeoFrame
+from ..settings import data_file
+from .config import GnssConfig
+from .ephemeris import Ephemeris, elevation_azimuth
+from .errors import CommonErrorModel, NonCommonErrorModel
+from .receiver import ReceiverBank, ReceiverFix
+from .time import utc_to_gps_s
+
+ANN_ARBOR_LON_DEG, ANN_ARBOR_LAT_DEG = -83.7430, 42.2808
+
+
+@dataclass(frozen=True)
+class GnssEpoch:
+    """One GNSS epoch for ``V`` vehicles and ``S`` satellites.
+
+    ``t_s`` simulated time, ``t_gps_s`` GPS time; ``prn[S]``; ``sat_ecef_m[S,3]``;
+    ``pr_m[V,S]`` pseudo-ranges (satellite clock corrected); ``valid[V,S]``;
+    ``sigma_m[V,S]`` assumed non-common 1-sigma (weights); ``el_deg[S]``, ``az_deg[S]``
+    at the reference point; ``common_m[S]`` common error at the reference point;
+    ``noncommon_m[V,S]``; ``clock_m[V]`` true receiver clock bias; ``truth_xy_m[V,2]``;
+    ``common_vs_m[V,S]`` the common error each vehicle sees (= ``common_m`` without a
+    spatial gradient).
+    """
+
+    t_s: float
+    t_gps_s: float
+    prn: np.ndarray
+    sat_ecef_m: np.ndarray
+    pr_m: np.ndarray
+    valid: np.ndarray
+    sigma_m: np.ndarray
+    el_deg: np.ndarray
+    az_deg: np.ndarray
+    common_m: np.ndarray
+    noncommon_m: np.ndarray
+    clock_m: np.ndarray
+    truth_xy_m: np.ndarray
+    common_vs_m: np.ndarray
+
+
+class GnssSimulator:
+    """Pseudo-ranges for moving vehicles on real GPS orbits, with seeded error processes.
+
+    Parameters
+    ----------
+    cfg: settings; frame: the network's GeoFrame; seed_seq: spawns the generators of the
+    common and non-common error models (no global RNG).
+    ref_xy_m: city reference point (network x/y) for satellite visibility, travel time,
+    Klobuchar and the gradient origin; None = downtown Ann Arbor (42.2808 N, 83.7430 W)
+    in this frame. Callers with another network should pass its centre.
+    ephemeris: an already loaded :class:`Ephemeris` (default: ``cfg.ephemeris_file``).
+    """
+
+    def __init__(
+        self,
+        cfg: GnssConfig,
+        frame: GeoFrame,
+        seed_seq: np.random.SeedSequence,
+        *,
+        ref_xy_m=None,
+        ephemeris: Ephemeris | None = None,
+    ):
+        self.cfg = cfg
+        self.frame = frame
+        self.eph = ephemeris if ephemeris is not None else Ephemeris.from_rinex(data_file(cfg.ephemeris_file))
+        self.t0_gps_s = utc_to_gps_s(cfg.start_utc)
+        self.eph.select(self.t0_gps_s)  # fail early (DataError) if the start is not covered
+        rng_c, rng_n = (np.random.default_rng(s) for s in seed_seq.spawn(2))
+        self.common = CommonErrorModel(cfg, rng_c)
+        self.noncommon = NonCommonErrorModel(cfg, rng_n)
+        if ref_xy_m is None:
+            ref_xy_m = np.array(frame.lonlat_to_xy(ANN_ARBOR_LON_DEG, ANN_ARBOR_LAT_DEG), float)
+        self.ref_xy_m = np.asarray(ref_xy_m, float).reshape(2)
+        self.ref_lon_deg, self.ref_lat_deg = (float(v) for v in frame.xy_to_lonlat(*self.ref_xy_m))
+        self.ref_ecef_m = frame.lonlat_to_ecef(self.ref_lon_deg, self.ref_lat_deg)
+
+    def satellites(self, t_s: float):
+        """Visible satellites at simulated time ``t_s``: ``(t_gps, SatStates, el, az)``."""
+        t_gps = self.t0_gps_s + float(t_s)
+        st = self.eph.sat_states(t_gps, rx_ecef_m=self.ref_ecef_m)
+        el, az = elevation_azimuth(self.ref_ecef_m[None], st.ecef_m)
+        vis = el[0] >= self.cfg.elevation_mask_deg
+        return t_gps, st, el[0, vis], az[0, vis], vis
+
+    def epoch(self, t_s: float, vehicle_ids, x_m, y_m) -> GnssEpoch:
+        """Pseudo-ranges of vehicles ``vehicle_ids[V]`` at network ``x_m[V]``, ``y_m[V]``."""
+        t_gps, st, el, az, vis = self.satellites(t_s)
+        prn = st.prn[vis]
+        sat = st.ecef_m[vis]
+        x = np.asarray(x_m, float).reshape(-1)
+        y = np.asarray(y_m, float).reshape(-1)
+        common = self.common.step(
+            t_s, prn, el, az, t_gps, self.ref_lat_deg, self.ref_lon_deg, self.eph.klobuchar_alpha, self.eph.klobuchar_beta
+        )
+        noncommon, clock, sigma = self.noncommon.step(t_s, vehicle_ids, prn, el)
+        r = self.frame.xy_to_ecef(x, y)  # [V,3] at ground height
+        rho = np.linalg.norm(sat[None] - r[:, None], axis=-1) if x.size else np.zeros((0, prn.size))
+        dxy = np.stack([x, y], axis=-1) - self.ref_xy_m
+        common_vs = common[None, :] + dxy @ self.common.gradient_m_per_m.T
+        pr = rho + clock[:, None] + common_vs + noncommon
+        valid = np.ones(pr.shape, bool)
+        return GnssEpoch(
+            float(t_s), t_gps, prn, sat, pr, valid, sigma, el, az, common, noncommon, clock,
+            np.stack([x, y], axis=-1), common_vs,
+        )  # fmt: skip
+
+    def receiver_bank(self) -> ReceiverBank:
+        """A :class:`ReceiverBank` configured from ``cfg`` (each vehicle's own fix)."""
+        return ReceiverBank(self.frame, self.cfg.receiver_config())
+
+
+def raw_fixes(bank: ReceiverBank, ep: GnssEpoch, vehicle_ids) -> ReceiverFix:
+    """Each vehicle's own receiver fix for one epoch (the "raw GNSS" baseline)."""
+    return bank.step(ep.t_s, vehicle_ids, ep.pr_m, ep.sat_ecef_m, ep.valid, ep.sigma_m)
