@@ -38,7 +38,9 @@ __all__ = ["LaneMap", "LaneQuery", "UnknownLaneError"]
 # candidates per query. 5 m was fastest on the Ann Arbor network (tools/bench_lanemap.py).
 DEFAULT_PIECE_M = 5.0
 # Nearest piece midpoints examined per point in the first pass.
-DEFAULT_K = 8
+DEFAULT_K = 12
+# Points per block in nearest (cache-sized temporaries).
+_CHUNK = 4096
 
 # Columns of the packed per-segment table (one row gathered per candidate).
 _AX, _AY, _DX, _DY, _INV_LEN2 = range(5)
@@ -290,24 +292,32 @@ class LaneMap:
         best_seg = np.full(n, len(self._tab) - 1)
         best_t = np.zeros(n)
 
+        # Visit points in spatial order (100 m cells): neighbouring queries then touch the
+        # same tree nodes and segment rows, which roughly halves the time for scattered input
+        # such as flattened [P, V] particle clouds. Results are written back by index.
         todo = np.flatnonzero(finite)
-        k = min(self._k, self._n_piece)
+        cell = (np.floor(qx[todo] * 0.01).astype(np.int64) << 32) + np.floor(qy[todo] * 0.01).astype(np.int64)
+        todo = todo[np.argsort(cell, kind="stable")]
         pts = np.column_stack((qx, qy))
         lim = np.inf if max_dist_m is None else float(max_dist_m)
-        while todo.size:
-            rk, idx = self._tree.query(pts[todo], k=k, distance_upper_bound=ub, workers=1)
-            if k == 1:
-                rk = rk[:, None]
-                idx = idx[:, None]
-            d2, seg, t = self._candidates(qx[todo], qy[todo], idx)
-            best_d2[todo] = d2
-            best_seg[todo] = seg
-            best_t[todo] = t
-            # proof of exactness: no unseen piece can be closer than r_k - half
-            bound = np.minimum(np.sqrt(d2), lim) + self._half_m
-            ok = (rk[:, -1] >= bound) | (k >= self._n_piece)
-            todo = todo[~ok]
-            k = min(4 * k, self._n_piece)
+        # Blocks of _CHUNK points keep the [n, k, 5] candidate temporaries in cache.
+        for c0 in range(0, todo.size, _CHUNK):
+            sub = todo[c0:c0 + _CHUNK]
+            k = min(self._k, self._n_piece)
+            while sub.size:
+                rk, idx = self._tree.query(pts[sub], k=k, distance_upper_bound=ub, workers=1)
+                if k == 1:
+                    rk = rk[:, None]
+                    idx = idx[:, None]
+                d2, seg, t = self._candidates(qx[sub], qy[sub], idx)
+                best_d2[sub] = d2
+                best_seg[sub] = seg
+                best_t[sub] = t
+                # proof of exactness: no unseen piece can be closer than r_k - half
+                bound = np.minimum(np.sqrt(d2), lim) + self._half_m
+                ok = (rk[:, -1] >= bound) | (k >= self._n_piece)
+                sub = sub[~ok]
+                k = min(4 * k, self._n_piece)
 
         dist = np.sqrt(best_d2)
         found = finite & (dist <= lim)
