@@ -1,0 +1,73 @@
+"""Summary metrics of a run, computed from its ``vehicles.csv``.
+
+Every column ``<mech>_err_m`` (horizontal error of a mechanism: raw, centralized, ...)
+gives, per vehicle and over all rows, the RMSE, the mean and the 95th percentile; every
+mechanism other than ``raw`` also gets its reduction of the RMSE against ``raw`` in percent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ERR_SUFFIX = "_err_m"
+
+
+def error_columns(columns) -> list[str]:
+    """The ``<mech>_err_m`` columns (horizontal errors only, not along/cross components)."""
+    return [c for c in columns if c.endswith(ERR_SUFFIX) and not c.endswith(("_along_err_m", "_cross_err_m"))]
+
+
+def _stats(err: pd.Series) -> dict:
+    e = err.dropna().to_numpy()
+    if e.size == 0:
+        return {"rmse_m": np.nan, "mean_m": np.nan, "p95_m": np.nan, "n": 0}
+    return {
+        "rmse_m": float(np.sqrt(np.mean(e**2))),
+        "mean_m": float(np.mean(e)),
+        "p95_m": float(np.percentile(e, 95)),
+        "n": int(e.size),
+    }
+
+
+def summarize(table: pd.DataFrame) -> pd.DataFrame:
+    """Long table: one row per (vehicle_id or ``ALL``, mechanism) with rmse/mean/p95/n.
+
+    ``reduction_pct`` = 100 * (1 - rmse / rmse_raw) for the same vehicle (or overall).
+    """
+    rows = []
+    cols = error_columns(table.columns)
+    for col in cols:
+        mech = col[: -len(ERR_SUFFIX)]
+        rows.append({"vehicle_id": "ALL", "mechanism": mech, **_stats(table[col])})
+        for vid, group in table.groupby("vehicle_id", sort=True):
+            rows.append({"vehicle_id": str(vid), "mechanism": mech, **_stats(group[col])})
+    out = pd.DataFrame(rows, columns=["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
+    if "raw" in set(out["mechanism"]):
+        raw = out[out["mechanism"] == "raw"].set_index("vehicle_id")["rmse_m"]
+        base = out["vehicle_id"].map(raw)
+        out["reduction_pct"] = np.where(out["mechanism"] == "raw", 0.0, 100.0 * (1.0 - out["rmse_m"] / base))
+    return out.round({"rmse_m": 4, "mean_m": 4, "p95_m": 4, "reduction_pct": 2})
+
+
+def summarize_file(vehicles_csv: Path) -> pd.DataFrame:
+    """:func:`summarize` of a ``vehicles.csv`` (reads only the columns it needs)."""
+    header = pd.read_csv(vehicles_csv, nrows=0).columns
+    cols = ["vehicle_id"] + error_columns(header)
+    table = pd.read_csv(vehicles_csv, usecols=cols, dtype={"vehicle_id": str})
+    return summarize(table)
+
+
+def format_overall(summary: pd.DataFrame) -> str:
+    """A few lines for the terminal: the overall row of each mechanism."""
+    overall = summary[summary["vehicle_id"] == "ALL"]
+    if overall.empty:
+        return "no errors recorded"
+    lines = [f"{'mechanism':<16}{'RMSE m':>9}{'mean m':>9}{'p95 m':>9}{'reduction':>11}"]
+    for _, r in overall.iterrows():
+        red = r.get("reduction_pct", np.nan)
+        red_s = "" if r["mechanism"] == "raw" or not np.isfinite(red) else f"{red:9.1f} %"
+        lines.append(f"{r['mechanism']:<16}{r['rmse_m']:9.2f}{r['mean_m']:9.2f}{r['p95_m']:9.2f}{red_s:>11}")
+    return "\n".join(lines)

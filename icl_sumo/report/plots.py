@@ -1,0 +1,130 @@
+"""Figures of a run (matplotlib, Agg backend), made from its ``vehicles.csv``.
+
+- ``error_cdf.png``: CDF of the horizontal error per mechanism (all vehicles, all steps);
+- ``error_time.png``: horizontal error over time for a few vehicles, raw and corrected;
+- ``error_scatter.png``: error scatter (network x vs y, which are east/north rotated by
+  the UTM meridian convergence, ~1.9 deg in Ann Arbor) of one vehicle per mechanism.
+
+Every figure built from an OSM-derived network carries the OSM attribution.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..experiment.summary import error_columns
+
+ATTRIBUTION = "network: (c) OpenStreetMap contributors"
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _mechanisms(columns) -> list[str]:
+    return [c[: -len("_err_m")] for c in error_columns(columns)]
+
+
+def _read(vehicles_csv: Path) -> pd.DataFrame:
+    header = pd.read_csv(vehicles_csv, nrows=0).columns
+    mechs = _mechanisms(header)
+    cols = ["t_s", "vehicle_id", "x_m", "y_m"]
+    for m in mechs:
+        cols += [f"{m}_err_m"] + [c for c in (f"{m}_x_m", f"{m}_y_m") if c in header]
+    return pd.read_csv(vehicles_csv, usecols=cols, dtype={"vehicle_id": str})
+
+
+def plot_error_cdf(table: pd.DataFrame, png: Path, title: str = "") -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for m in _mechanisms(table.columns):
+        e = np.sort(table[f"{m}_err_m"].dropna().to_numpy())
+        if e.size == 0:
+            continue
+        ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{m} (RMSE {np.sqrt(np.mean(e**2)):.2f} m)")
+    ax.set_xlabel("horizontal error [m]")
+    ax.set_ylabel("cumulative share of vehicle-epochs")
+    ax.set_ylim(0, 1)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(title or "Horizontal error CDF per mechanism")
+    fig.text(0.99, 0.01, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def _longest_vehicles(table: pd.DataFrame, n: int) -> list[str]:
+    counts = table.groupby("vehicle_id").size().sort_values(ascending=False, kind="stable")
+    return list(counts.index[:n])
+
+
+def plot_error_time(table: pd.DataFrame, png: Path, n_vehicles: int = 3, title: str = "") -> Path:
+    plt = _pyplot()
+    mechs = _mechanisms(table.columns)
+    vids = _longest_vehicles(table, n_vehicles)
+    fig, axes = plt.subplots(len(vids), 1, figsize=(7.0, 2.2 * max(1, len(vids)) + 0.6), dpi=120,
+                             sharex=True, squeeze=False)
+    for ax, vid in zip(axes[:, 0], vids):
+        g = table[table["vehicle_id"] == vid]
+        for m in mechs:
+            ax.plot(g["t_s"], g[f"{m}_err_m"], lw=1.0, label=m)
+        ax.set_ylabel("error [m]")
+        ax.set_title(f"vehicle {vid}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.set_ylim(bottom=0)
+    axes[0, 0].legend(loc="upper right", fontsize=8, ncol=len(mechs))
+    axes[-1, 0].set_xlabel("simulation time [s]")
+    fig.suptitle(title or "Horizontal error over time")
+    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def plot_error_scatter(table: pd.DataFrame, png: Path, title: str = "") -> Path:
+    plt = _pyplot()
+    mechs = [m for m in _mechanisms(table.columns) if f"{m}_x_m" in table.columns]
+    vids = _longest_vehicles(table, 1)
+    fig, ax = plt.subplots(figsize=(5.2, 5.2), dpi=120)
+    if vids:
+        g = table[table["vehicle_id"] == vids[0]]
+        for m in mechs:
+            ax.scatter(g[f"{m}_x_m"] - g["x_m"], g[f"{m}_y_m"] - g["y_m"], s=3, alpha=0.5, label=m)
+        ax.set_title(title or f"Error scatter, vehicle {vids[0]}", fontsize=10)
+    ax.axhline(0, color="0.5", lw=0.5)
+    ax.axvline(0, color="0.5", lw=0.5)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("error in network x (~east) [m]")
+    ax.set_ylabel("error in network y (~north) [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", markerscale=3)
+    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+def run_figures(run_dir: Path) -> list[Path]:
+    """All figures of a run folder; returns the files written (none without error columns)."""
+    run_dir = Path(run_dir)
+    table = _read(run_dir / "vehicles.csv")
+    if table.empty or not _mechanisms(table.columns):
+        return []
+    return [
+        plot_error_cdf(table, run_dir / "error_cdf.png"),
+        plot_error_time(table, run_dir / "error_time.png"),
+        plot_error_scatter(table, run_dir / "error_scatter.png"),
+    ]

@@ -1,0 +1,275 @@
+"""Scenarios: frozen dataclasses loaded from ``scenarios/<name>/scenario.toml``.
+
+A scenario is a tree of frozen dataclasses (one section each, owned by the module whose
+settings they are). The loader is strict: an unknown key, a value of the wrong type or a
+value outside the range declared with :func:`icl_sumo.config.param` is a
+:class:`~icl_sumo.errors.ConfigError` whose one-line message names the key, the value and
+what is allowed. ``--set section.key=value`` overrides any field after the file is read,
+with the value parsed as TOML (so ``0.3``, ``true``, ``"text"`` and ``[1, 2]`` work; a bare
+word is taken as a string).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .config import param
+from .errors import ConfigError
+from .estimation.config import EstimationConfig
+from .gnss.config import GnssConfig
+from .traffic.demand import DemandConfig
+
+SCENARIO_FILE = "scenario.toml"
+
+
+@dataclass(frozen=True)
+class MetaConfig:
+    """What the scenario is."""
+
+    name: str = param("unnamed", doc="short name of the scenario")
+    description: str = param("", doc="one paragraph: what the scenario shows")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Which SUMO network (a folder under ``networks/``) the traffic runs on."""
+
+    name: str = param("annarbor", doc="network folder under networks/ (annarbor, plymouth)")
+    ground_height_m: float = param(230.0, lo=-500.0, hi=9000.0, doc="ellipsoidal height of the ground")
+
+
+@dataclass(frozen=True)
+class SumoConfig:
+    """How SUMO is run."""
+
+    step_length_s: float = param(0.1, lo=0.01, hi=5.0, doc="SUMO step = GNSS epoch (paper: 0.1 s)")
+    warmup_s: float = param(1800.0, lo=0.0, hi=86400.0, doc="SUMO runs alone this long before measuring")
+    duration_s: float = param(300.0, lo=0.0, hi=86400.0, doc="measured period after the warm-up")
+    time_to_teleport_s: float = param(300.0, lo=-1.0, hi=86400.0, doc="SUMO --time-to-teleport (-1: never)")
+    routes: str = param("", doc="route file relative to the scenario folder; empty: generated from [demand]")
+    extra_args: tuple = param((), doc="extra SUMO command-line arguments")
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Which vehicles are connected."""
+
+    penetration: float = param(0.1, lo=0.0, hi=1.0, doc="share of vehicles that are connected")
+
+
+@dataclass(frozen=True)
+class StationaryConfig:
+    """Vehicles standing still (the paper's stationary studies); see traffic/stationary.py."""
+
+    layout: str = param("off", choices=("off", "random", "junction"),
+                        doc="off: moving demand; random: N vehicles at random lanes; junction: one per approach")
+    n_vehicles: int = param(24, lo=1, hi=10000, doc="layout random: how many vehicles stand")
+    min_spacing_m: float = param(50.0, lo=0.0, hi=10000.0, doc="layout random: least distance between two")
+    junction_lonlat: tuple[float, ...] = param((-83.7199, 42.2981), lo=-180.0, hi=180.0,
+                                               doc="layout junction: lon, lat near the crossroad")
+    approach_distance_m: float = param(20.0, lo=0.0, hi=1000.0, doc="layout junction: distance before the stop line")
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """What a run writes."""
+
+    record_every_s: float = param(0.1, lo=0.0, hi=3600.0, doc="row interval of vehicles.csv (0: every step)")
+    figures: bool = param(True, doc="write figures at the end of the run")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario. ``folder`` is where its file lives (for relative paths)."""
+
+    seed: int = param(1, lo=0, hi=2**63 - 1, doc="root seed of the run")
+    scenario: MetaConfig = field(default_factory=MetaConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    sumo: SumoConfig = field(default_factory=SumoConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    stationary: StationaryConfig = field(default_factory=StationaryConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    folder: str = field(default=".", metadata={"internal": True})
+
+
+# ----------------------------------------------------------------------------- loading
+def _describe_allowed(f: dataclasses.Field, typ: Any) -> str:
+    meta = f.metadata
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta.get("lo"), meta.get("hi")
+    name = getattr(typ, "__name__", str(typ))
+    if lo is not None and hi is not None:
+        return f"a {name} in [{lo}, {hi}]"
+    if lo is not None:
+        return f"a {name} >= {lo}"
+    if hi is not None:
+        return f"a {name} <= {hi}"
+    return f"a {name}"
+
+
+def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
+    meta = f.metadata
+    allowed = _describe_allowed(f, typ)
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r} is not allowed: expected true or false")
+        return value
+    if typ in (int, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if typ is int and ok and float(value) != int(value):
+            ok = False
+        if not ok or (isinstance(value, float) and math.isnan(value)):
+            raise ConfigError(f"{key} = {value!r} is not allowed: expected {allowed}")
+        value = typ(value)
+        lo, hi = meta.get("lo"), meta.get("hi")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise ConfigError(f"{key} = {value!r} is out of range: expected {allowed}")
+        return value
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r} is not allowed: expected a string")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{key} = {value!r} is not allowed: expected {allowed}")
+        return value
+    return value
+
+
+def _element_type(default: Any) -> Any:
+    if isinstance(default, tuple) and default:
+        return type(default[0])
+    return None
+
+
+def _check_value(key: str, value: Any, f: dataclasses.Field, hints: Mapping[str, Any]) -> Any:
+    typ = hints.get(f.name, type(f.default))
+    origin = typing.get_origin(typ)
+    if origin in (typing.Union, types.UnionType):  # Optional[X] -> X
+        args = [a for a in typing.get_args(typ) if a is not type(None)]
+        typ = args[0] if args else typ
+        origin = typing.get_origin(typ)
+    if typ is tuple or origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} = {value!r} is not allowed: expected a list")
+        args = typing.get_args(typ)
+        elem = args[0] if args else _element_type(f.default)
+        if elem is None or elem is Ellipsis:
+            return tuple(value)
+        if elem is float and any(isinstance(v, (list, tuple)) for v in value):
+            return tuple(value)
+        return tuple(_check_scalar(f"{key}[{i}]", v, elem, f) for i, v in enumerate(value))
+    return _check_scalar(key, value, typ, f)
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        full = f"{prefix}{key}"
+        if key not in fields:
+            where = f"[{prefix[:-1]}]" if prefix else "the top level"
+            raise ConfigError(
+                f"unknown key {full!r}; keys allowed in {where}: {', '.join(sorted(fields))}"
+            )
+        f = fields[key]
+        typ = hints.get(key)
+        if dataclasses.is_dataclass(typ):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{full} must be a table [{full}], not {value!r}")
+            kwargs[key] = _build(typ, value, f"{full}.")
+        else:
+            kwargs[key] = _check_value(full, value, f, hints)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[{prefix[:-1] or 'scenario'}]: {exc}") from exc
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r} is not of the form section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"--set {text!r} has an empty key; write section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word: take it as a string
+    return key.split("."), value
+
+
+def _merge(data: dict, path: list[str], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {'.'.join(path)}: {part!r} is a value, not a section")
+    node[path[-1]] = value
+
+
+def resolve_scenario_path(path: str | Path) -> Path:
+    """The ``scenario.toml`` of a scenario folder (or the file itself)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / SCENARIO_FILE
+    if not p.is_file():
+        raise ConfigError(
+            f"scenario not found: {path} (give a folder with a {SCENARIO_FILE}, e.g. scenarios/rush_hour)"
+        )
+    return p
+
+
+def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Read a scenario folder or file, apply ``section.key=value`` overrides, validate."""
+    file = resolve_scenario_path(path)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: not valid TOML ({exc}); fix the file") from exc
+    for text in overrides:
+        keys, value = _parse_override(text)
+        _merge(data, keys, value)
+    scenario = _build(Scenario, data, "")
+    return dataclasses.replace(scenario, folder=str(file.parent.resolve()))
+
+
+def scenario_from_dict(data: Mapping[str, Any], folder: str | Path = ".") -> Scenario:
+    """Build a scenario from a mapping (as read from TOML); validated like a file."""
+    scenario = _build(Scenario, dict(data), "")
+    return dataclasses.replace(scenario, folder=str(Path(folder).resolve()))
+
+
+def with_overrides(scenario: Scenario, overrides: list[str] | tuple[str, ...]) -> Scenario:
+    """A copy of ``scenario`` with ``section.key=value`` overrides applied and validated."""
+    data = scenario_to_dict(scenario)
+    for text in overrides:
+        keys, value = _parse_override(text)
+        _merge(data, keys, value)
+    return scenario_from_dict(data, scenario.folder)
+
+
+def scenario_to_dict(obj: Any) -> Any:
+    """The scenario as plain TOML-ready data (tuples -> lists), without internal fields."""
+    if dataclasses.is_dataclass(obj):
+        return {
+            f.name: scenario_to_dict(getattr(obj, f.name))
+            for f in dataclasses.fields(obj)
+            if not f.metadata.get("internal")
+        }
+    if isinstance(obj, tuple):
+        return [scenario_to_dict(v) for v in obj]
+    return obj
