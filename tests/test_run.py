@@ -1,0 +1,113 @@
+"""End-to-end runs on real SUMO (the Plymouth crossroad): outputs, reproducibility,
+error messages and interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from icl_sumo.cli import main
+from icl_sumo.settings import PROJECT_ROOT
+
+CROSSROAD = str(PROJECT_ROOT / "scenarios" / "crossroad4")
+SHORT = ["--duration", "5", "--set", 'estimation.mechanisms=["raw"]']
+
+
+def _run(tmp_path, name, *extra):
+    out = tmp_path / name
+    rc = main(["run", CROSSROAD, "--out", str(out), "--no-progress", *SHORT, *extra])
+    assert rc == 0
+    return out
+
+
+def test_run_writes_complete_outputs(tmp_path, isolated_cache):
+    out = _run(tmp_path, "a")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete"
+    assert "--seed" in manifest["sumo_command"] and manifest["sumo_command"].startswith("sumo ")
+    assert all(len(h) == 64 for h in manifest["inputs"].values())
+    table = pd.read_csv(out / "vehicles.csv")
+    assert set(table["vehicle_id"]) == {"st000", "st001", "st002", "st003"}
+    assert len(table) == 4 * 50  # 5 s at 10 Hz, four connected vehicles
+    # raw GNSS error is of the size of a single-frequency receiver's (metres, not mm or km)
+    assert 0.3 < table["raw_err_m"].mean() < 10.0
+    summary = pd.read_csv(out / "summary.csv")
+    assert set(summary["vehicle_id"]) == {"ALL", "st000", "st001", "st002", "st003"}
+    assert (out / "config.toml").read_text().count("[gnss]") == 1
+
+
+def test_same_seed_identical_files_different_seed_differs(tmp_path, isolated_cache):
+    a, b = _run(tmp_path, "a"), _run(tmp_path, "b")
+    c = _run(tmp_path, "c", "--seed", "2")
+    for name in ("vehicles.csv", "summary.csv", "config.toml"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert (a / "vehicles.csv").read_bytes() != (c / "vehicles.csv").read_bytes()
+
+
+def test_zero_noise_run_reproduces_truth(tmp_path, isolated_cache):
+    out = _run(tmp_path, "z", "--set", "gnss.zero_noise=true", "--set", "gnss.receiver_kind=wls")
+    table = pd.read_csv(out / "vehicles.csv")
+    assert table["raw_err_m"].max() < 1e-3
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--penetration", "1.5"], "traffic.penetration = 1.5 is out of range"),
+        (["--duration", "-5"], "sumo.duration_s = -5.0 is out of range"),
+        (["--set", "network.name=atlantis"], "atlantis"),
+        (["--set", "gnss.start_utc=2030-01-01T00:00:00Z"], "gnss.start_utc"),
+        (["--set", "gnss.epoch_rate_hz=3"], "gnss.epoch_rate_hz = 3"),
+    ],
+)
+def test_bad_input_one_line_no_traceback_no_output(tmp_path, isolated_cache, args, message):
+    out = tmp_path / "bad"
+    proc = subprocess.run(
+        [sys.executable, "-m", "icl_sumo", "run", CROSSROAD, "--out", str(out), "--no-progress", *args],
+        capture_output=True, text=True, env={**os.environ, "ICL_SUMO_CACHE": str(isolated_cache)},
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+    assert not out.exists()
+
+
+def test_missing_data_folder_names_the_setting(tmp_path, isolated_cache):
+    proc = subprocess.run(
+        [sys.executable, "-m", "icl_sumo", "network", "build", "plymouth"],
+        capture_output=True, text=True,
+        env={**os.environ, "ICL_SUMO_CACHE": str(tmp_path / "c"), "ICL_SUMO_DATA": str(tmp_path / "nodata")},
+    )
+    assert proc.returncode == 2 and "ICL_SUMO_DATA" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_interrupted_run_is_flagged_and_readable(tmp_path, isolated_cache):
+    out = tmp_path / "int"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "icl_sumo", "run", CROSSROAD, "--out", str(out), "--no-progress", "--duration", "300",
+         "--set", 'estimation.mechanisms=["raw"]'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "ICL_SUMO_CACHE": str(isolated_cache)},
+    )
+    vehicles = out / "vehicles.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not vehicles.exists() or vehicles.stat().st_size < 20_000):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted"
+    table = pd.read_csv(vehicles)  # whole lines only
+    assert len(table) > 0 and table["raw_err_m"].notna().all()
+    assert (out / "summary.csv").exists()

@@ -1,0 +1,64 @@
+"""The strict scenario loader: defaults, overrides, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import pytest
+
+from icl_sumo.errors import ConfigError
+from icl_sumo.scenario import load_scenario, scenario_to_dict, with_overrides
+
+ROOT_SCENARIOS = ["scenarios/rush_hour", "scenarios/crossroad4", "scenarios/stationary"]
+
+
+def _write(tmp_path, text: str):
+    (tmp_path / "scenario.toml").write_text(text)
+    return tmp_path
+
+
+@pytest.mark.parametrize("name", ROOT_SCENARIOS)
+def test_shipped_scenarios_load(name):
+    from icl_sumo.settings import PROJECT_ROOT
+
+    sc = load_scenario(PROJECT_ROOT / name)
+    assert sc.scenario.name
+    assert 0.0 <= sc.traffic.penetration <= 1.0
+
+
+def test_defaults_and_overrides(tmp_path):
+    sc = load_scenario(_write(tmp_path, "seed = 7\n[traffic]\npenetration = 0.2\n"),
+                       ["traffic.penetration=0.3", "estimation.n_particles=50", 'gnss.receiver_kind=wls'])
+    assert sc.seed == 7
+    assert sc.traffic.penetration == 0.3
+    assert sc.estimation.n_particles == 50
+    assert sc.gnss.receiver_kind == "wls"
+    # round trip through plain data keeps every value
+    again = with_overrides(sc, [])
+    assert scenario_to_dict(again) == scenario_to_dict(sc)
+
+
+@pytest.mark.parametrize(
+    "text, overrides, expected",
+    [
+        ("[traffic]\npenetration = 1.5\n", [], "traffic.penetration = 1.5 is out of range: expected a float in [0.0, 1.0]"),
+        ("", ["sumo.duration_s=-1"], "sumo.duration_s = -1.0 is out of range"),
+        ("[gnss]\nfoo = 1\n", [], "unknown key 'gnss.foo'"),
+        ("[nosuch]\na = 1\n", [], "unknown key 'nosuch'"),
+        ("", ["traffic.penetration=abc"], "traffic.penetration = 'abc' is not allowed"),
+        ("", ["estimation.n_particles=2.5"], "estimation.n_particles = 2.5 is not allowed"),
+        ("", ["gnss.receiver_kind=kalman"], "gnss.receiver_kind = 'kalman' is not allowed: expected one of"),
+        ("", ["sumo"], "--set 'sumo' is not of the form section.key=value"),
+        ("[traffic\n", [], "not valid TOML"),
+        ("traffic = 3\n", [], "traffic must be a table"),
+    ],
+)
+def test_bad_input_is_one_clear_line(tmp_path, text, overrides, expected):
+    with pytest.raises(ConfigError) as err:
+        load_scenario(_write(tmp_path, text), overrides)
+    message = str(err.value)
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_missing_scenario_names_the_fix(tmp_path):
+    with pytest.raises(ConfigError, match="give a folder with a scenario.toml"):
+        load_scenario(tmp_path / "nope")
