@@ -1,0 +1,83 @@
+"""Settings of the cooperative map-matching estimators (the ``[estimation]`` section).
+
+Defaults follow the paper and DESIGN.md ("The estimation model"): a Rao-Blackwellized
+particle filter (RBPF) whose particles are the common pseudo-range errors of the visible
+satellites, a random-walk prediction, a road likelihood floored so that one off-map
+vehicle cannot zero every particle, systematic resampling when the effective sample size
+falls below half the particle count, and cooperation within the DSRC effective range
+(150 m) with at most 30 neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import param
+from ..errors import ConfigError
+
+MECHANISMS = ("raw", "centralized", "decentralized")
+FILTER_KINDS = ("fast", "exact")
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    """Cooperative map matching: which mechanisms run and how their RBPFs are set up."""
+
+    mechanisms: tuple[str, ...] = param(
+        list(MECHANISMS), choices=MECHANISMS, doc="localization mechanisms to run side by side"
+    )
+    n_particles: int = param(200, lo=2, hi=100_000, doc="particles per RBPF")
+    prior_sigma_m: float = param(
+        5.0, lo=0.01, hi=100.0, doc="1-sigma prior of each satellite's common pseudo-range error [m]"
+    )
+    random_walk_sigma_mps: float = param(
+        0.3,
+        lo=0.0,
+        hi=10.0,
+        doc="random-walk sigma of the common errors [m/sqrt(s)]: C += w*sqrt(dt) (larger than the physical "
+        "drift on purpose: it keeps particle diversity so the filter recovers from a bad start)",
+    )
+    resample_ess_fraction: float = param(
+        0.5, lo=0.0, hi=1.0, doc="resample (systematic) when ESS < this fraction of n_particles"
+    )
+    likelihood_floor: float = param(
+        1e-3, lo=1e-300, hi=1.0, doc="floor of each vehicle's road likelihood (one off-map car cannot zero all)"
+    )
+    use_road: bool = param(True, doc="apply the road (lane) likelihood; off = innovation likelihood only")
+    use_residual: bool = param(
+        True, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
+    )
+    match_max_dist_m: float = param(
+        50.0, lo=1.0, hi=1000.0, doc="no lane within this distance -> the floored road likelihood"
+    )
+    min_cross_sigma_m: float = param(
+        1.0,
+        lo=0.0,
+        hi=100.0,
+        doc="lower bound of the position std across the lane in the road likelihood [m] (lane keeping, "
+        "time-correlated fix errors)",
+    )
+    use_heading: bool = param(
+        True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"
+    )
+    heading_min_speed_mps: float = param(2.0, lo=0.0, hi=100.0, doc="below this speed the direction is not used")
+    heading_tol_deg: float = param(90.0, lo=0.0, hi=180.0, doc="largest lane/velocity direction difference")
+    range_m: float = param(150.0, lo=0.0, hi=100_000.0, doc="cooperation range (DSRC effective range) [m]")
+    max_neighbours: int = param(30, lo=0, hi=1000, doc="most neighbours per vehicle (nearest first)")
+    filter_kind: str = param("fast", choices=FILTER_KINDS, doc="fast (projection, batched) or exact (EKF per particle)")
+    update_every: int = param(1, lo=1, hi=10_000, doc="update the filters every this many GNSS epochs")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.mechanisms, list):
+            object.__setattr__(self, "mechanisms", tuple(self.mechanisms))
+        bad = [m for m in self.mechanisms if m not in MECHANISMS]
+        if bad:
+            raise ConfigError(
+                f"estimation.mechanisms: unknown {bad}; allowed: {', '.join(MECHANISMS)}"
+            )
+        if self.filter_kind not in FILTER_KINDS:
+            raise ConfigError(
+                f"estimation.filter_kind = {self.filter_kind!r}; allowed: {', '.join(FILTER_KINDS)}"
+            )
+        if not 2 <= int(self.n_particles) <= 100_000:
+            raise ConfigError(f"estimation.n_particles = {self.n_particles}; allowed 2..100000")

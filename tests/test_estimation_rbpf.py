@@ -1,0 +1,209 @@
+"""Fast RBPF (cooperative map matching) on a real netgenerate grid with synthetic GNSS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+
+from icl_sumo.errors import ConfigError, IclError
+from icl_sumo.estimation.config import EstimationConfig
+from icl_sumo.estimation.mapmatch import cross_lane_sigma, lane_likelihood
+from icl_sumo.estimation.rbpf import (
+    FastRbpfBank,
+    FixInput,
+    effective_sample_size,
+    fix_input_from_receiver,
+    systematic_resample,
+)
+from test_estimation_synth import grid_lane_map, make_scenario, receiver_fixes, road_lanes  # noqa: F401
+
+N_EPOCHS = 300  # 30 s at 10 Hz
+
+
+def _inputs(sc, fixes, residual=True):
+    if not residual:
+        return [fix_input_from_receiver(f, sc.prn) for f in fixes]
+    return [
+        fix_input_from_receiver(f, sc.prn, pr_m=sc.pr_m[k], sat_ecef_m=sc.sat_ecef_m[k], frame=sc.frame, sigma_m=sc.sigma_m)
+        for k, f in enumerate(fixes)
+    ]
+
+
+def run_single(cfg, lane_map, sc, fis, seed=50):
+    """One filter over all vehicles; returns raw and corrected mean errors [T], ESS [T], bank."""
+    bank = FastRbpfBank(cfg, lane_map, np.random.default_rng(seed))
+    v = len(sc.ids)
+    raw, cor, ess = [], [], []
+    for k, fi in enumerate(fis):
+        bank.set_satellites(fi.prn)
+        if bank.n_filters == 0:
+            bank.set_filters(["all"])
+        st = bank.step(0.1 if k else 0.0, np.zeros(v, int), np.arange(v), fi)
+        xy = bank.corrected_positions(st.bias_m, np.zeros(v, int), np.arange(v), fi)
+        raw.append(np.linalg.norm(fi.xy_m - sc.truth_xy_m[k], axis=1).mean())
+        cor.append(np.linalg.norm(xy - sc.truth_xy_m[k], axis=1).mean())
+        ess.append(st.ess[0])
+    return np.array(raw), np.array(cor), np.array(ess), bank
+
+
+def crossing_lanes(lane_map):
+    ew, ns = road_lanes(lane_map, "ew"), road_lanes(lane_map, "ns")
+    return np.r_[ew[[0, 5, 9]], ns[[1, 6, 10]]]
+
+
+def parallel_lanes(lane_map):
+    return road_lanes(lane_map, "ew")[[0, 3, 5, 7, 9, 11]]
+
+
+def scenario(lane_map, lanes, seed):
+    sc = make_scenario(
+        lane_map, lanes, n_epochs=N_EPOCHS, noise_sigma_m=1.0, seed=seed,
+        shift_xy_m=tuple(np.random.default_rng(seed).normal(0, 4, 2)),
+    )
+    return sc, _inputs(sc, receiver_fixes(sc))
+
+
+@pytest.fixture(scope="module")
+def crossing(grid_lane_map):
+    return scenario(grid_lane_map, crossing_lanes(grid_lane_map), seed=4)
+
+
+# ---------------------------------------------------------------------------------------
+# road likelihood
+# ---------------------------------------------------------------------------------------
+def test_lane_likelihood_shape_and_symmetry():
+    d = np.linspace(-5, 5, 11)
+    lik = lane_likelihood(d, 3.2, 0.5)
+    assert np.allclose(lik, lik[::-1])
+    assert lik[5] == lik.max() and lik[5] > 0.99 and lik[0] < 1e-6
+    # sigma across a lane: the cross component of the covariance
+    cov = np.diag([4.0, 1.0])
+    assert np.isclose(cross_lane_sigma(cov, 0.0), 2.0)  # north-bound lane: across = x
+    assert np.isclose(cross_lane_sigma(cov, 90.0), 1.0)  # east-bound lane: across = y
+
+
+# ---------------------------------------------------------------------------------------
+# (a) CMM works on crossing roads, and only with the road constraint
+# ---------------------------------------------------------------------------------------
+def test_crossing_roads_remove_most_of_the_common_error(grid_lane_map, crossing):
+    sc, fis = crossing
+    raw, cor, ess, _ = run_single(EstimationConfig(), grid_lane_map, sc, fis)
+    raw_m, cor_m = raw[-100:].mean(), cor[-100:].mean()
+    print(f"crossing: raw {raw_m:.2f} m, CMM {cor_m:.2f} m")
+    assert raw_m > 3.0  # several metres of common error
+    assert cor_m < 0.3 * raw_m
+    assert cor_m < 1.0
+
+
+def test_without_road_constraints_no_improvement(grid_lane_map, crossing):
+    sc, fis = crossing
+    raw, cor, _, _ = run_single(EstimationConfig(use_road=False), grid_lane_map, sc, fis)
+    assert cor[-100:].mean() > 0.7 * raw[-100:].mean()
+
+
+# ---------------------------------------------------------------------------------------
+# (e) direction diversity: crossing roads beat parallel roads
+# ---------------------------------------------------------------------------------------
+def test_crossing_roads_beat_parallel_roads(grid_lane_map):
+    cross, par = [], []
+    for seed in (1, 2, 4):
+        for lanes, out in ((crossing_lanes(grid_lane_map), cross), (parallel_lanes(grid_lane_map), par)):
+            sc, fis = scenario(grid_lane_map, lanes, seed)
+            _, cor, _, _ = run_single(EstimationConfig(), grid_lane_map, sc, fis, seed=seed)
+            out.append(cor[-100:].mean())
+    print(f"crossing {np.round(cross, 2)} parallel {np.round(par, 2)}")
+    assert np.mean(cross) < 0.5 * np.mean(par)
+
+
+# ---------------------------------------------------------------------------------------
+# (b) reproducibility
+# ---------------------------------------------------------------------------------------
+def test_seeded_runs_are_bit_identical(grid_lane_map, crossing):
+    sc, fis = crossing
+    fis = fis[:60]
+    a = run_single(EstimationConfig(n_particles=100), grid_lane_map, sc, fis, seed=9)[3]
+    b = run_single(EstimationConfig(n_particles=100), grid_lane_map, sc, fis, seed=9)[3]
+    c = run_single(EstimationConfig(n_particles=100), grid_lane_map, sc, fis, seed=10)[3]
+    assert np.array_equal(a.bias_m, b.bias_m) and np.array_equal(a.log_w, b.log_w)
+    assert not np.array_equal(a.bias_m, c.bias_m)
+
+
+# ---------------------------------------------------------------------------------------
+# (c) invariants
+# ---------------------------------------------------------------------------------------
+def test_systematic_resampling_counts_and_size():
+    w = np.array([[0.5, 0.25, 0.125, 0.125], [0.0, 0.0, 1.0, 0.0]])
+    idx = systematic_resample(np.log(w + 1e-300), np.array([0.3, 0.9]))
+    assert idx.shape == (2, 4)
+    assert np.bincount(idx[0], minlength=4).tolist() == [2, 1, 0, 1] or np.bincount(idx[0], minlength=4).tolist() == [2, 1, 1, 0]
+    assert np.all(idx[1] == 2)
+    rng = np.random.default_rng(0)
+    lw = np.log(rng.dirichlet(np.ones(50), size=7))
+    idx = systematic_resample(lw, rng.random(7))
+    counts = np.stack([np.bincount(r, minlength=50) for r in idx])
+    assert counts.sum(axis=1).tolist() == [50] * 7
+    # systematic: every count is floor or ceil of P * w
+    assert np.all(np.abs(counts - 50 * np.exp(lw)) < 1.0 + 1e-9)
+
+
+def test_weights_ess_and_shapes_through_satellite_and_vehicle_changes(grid_lane_map, crossing):
+    sc, fis = crossing
+    p = 64
+    bank = FastRbpfBank(EstimationConfig(n_particles=p), grid_lane_map, np.random.default_rng(3))
+    v_all = len(sc.ids)
+    keep_col = None
+    for k, fi in enumerate(fis[:80]):
+        cols = np.arange(len(sc.prn))
+        if 20 <= k < 50:  # the satellite sc.prn[2] sets ...
+            cols = np.delete(cols, 2)
+        if k >= 50:  # ... and comes back later, as a new satellite (fresh prior column)
+            cols = np.r_[cols[cols != 2], 2]
+        veh = np.arange(v_all) if k < 30 or k >= 60 else np.arange(v_all - 2)  # two vehicles leave and rejoin
+        f = FixInput(fi.prn[cols], fi.xy_m[veh], fi.cov_xy_m2[veh], fi.bias_to_xy[veh][:, :, cols],
+                     fi.resid_a[veh][:, cols][:, :, cols], fi.resid_nu_m[veh][:, cols])
+        bank.set_satellites(f.prn)
+        if k == 0:
+            bank.set_filters(["a", "b"])
+        if k == 20:
+            assert bank.bias_m.shape == (2, p, len(sc.prn) - 1)
+            assert np.array_equal(bank.bias_m[:, :, :2], keep_col[:, :, :2])  # kept columns unchanged
+            assert np.array_equal(bank.bias_m[:, :, 2:], keep_col[:, :, 3:])
+        # filter a: all vehicles, filter b: the first two
+        pf = np.r_[np.zeros(len(veh), int), np.ones(2, int)]
+        pv = np.r_[np.arange(len(veh)), 0, 1]
+        st = bank.step(0.1 if k else 0.0, pf, pv, f)
+        keep_col = bank.bias_m.copy()
+        assert bank.bias_m.shape == (2, p, len(f.prn))
+        assert st.bias_m.shape == (2, len(f.prn)) and st.bias_cov_m2.shape == (2, len(f.prn), len(f.prn))
+        assert np.allclose(logsumexp(bank.log_w, axis=1), 0.0)
+        assert np.all(st.ess >= 1.0 - 1e-9) and np.all(st.ess <= p + 1e-9)
+        assert np.all(np.isfinite(bank.bias_m))
+    assert list(bank.prn) == list(sc.prn[np.r_[0, 1, 3:len(sc.prn), 2]])
+    # filters join/leave: b leaves, c joins from the prior, a keeps its particles
+    a_before = bank.bias_m[0].copy()
+    bank.set_filters(["c", "a"])
+    assert np.array_equal(bank.bias_m[1], a_before)
+    assert bank.keys == ["c", "a"] and np.allclose(np.exp(bank.log_w[0]), 1.0 / p)
+    # split: a copy of a's particles under a new key
+    bank.set_filters(["a", "a2"], parents=[1, 1])
+    assert np.array_equal(bank.bias_m[0], bank.bias_m[1])
+
+
+def test_clear_errors():
+    with pytest.raises(ConfigError, match="mechanisms"):
+        EstimationConfig(mechanisms=("raw", "icl_typo"))
+    bank = FastRbpfBank(EstimationConfig(), None, np.random.default_rng(0))
+    with pytest.raises(IclError, match="duplicate PRNs"):
+        bank.set_satellites([3, 3])
+    bank.set_satellites([1, 2])
+    f = FixInput(np.array([1, 5]), np.zeros((1, 2)), np.eye(2)[None], np.zeros((1, 2, 2)))
+    with pytest.raises(IclError, match="set_satellites"):
+        bank.update([0], [0], f)
+
+
+def test_ess_helper_bounds():
+    lw = np.log(np.full((1, 10), 0.1))
+    assert np.isclose(effective_sample_size(lw)[0], 10.0)
+    lw = np.log(np.r_[1.0, np.full(9, 1e-300)])[None]
+    assert np.isclose(effective_sample_size(lw)[0], 1.0)
