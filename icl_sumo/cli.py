@@ -43,6 +43,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run folder (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    p = sub.add_parser("sweep", help="run a scenario over penetration rates x seeds, in parallel")
+    p.add_argument("scenario", help="scenario folder, e.g. scenarios/rush_hour")
+    p.add_argument("--penetration", required=True, metavar="R1,R2,...", help="penetration rates, e.g. 0.1,0.3,0.5")
+    p.add_argument("--seeds", default="1", metavar="S1,S2,...", help="root seeds (default 1)")
+    p.add_argument("--duration", type=float, metavar="S", help="measured seconds of each run")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="scenario override (repeatable)")
+    p.add_argument("--out", type=Path, required=True, help="sweep folder (re-running resumes it)")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes (1: run in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address for a cluster")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     p = sub.add_parser("show", help="print a scenario's fully resolved settings (TOML)")
     _add_run_options(p)
 
@@ -67,6 +78,21 @@ def _cmd_run(args) -> int:
     scenario = load_scenario(args.scenario, _overrides(args))
     out = run_scenario(scenario, args.out, progress=not args.no_progress)
     print(f"results in {out}")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from .experiment.sweep import parse_floats, parse_ints, sweep
+
+    sets = list(args.set) + ([f"sumo.duration_s={args.duration!r}"] if args.duration is not None else [])
+    table = sweep(args.scenario, parse_floats(args.penetration, "--penetration"), parse_ints(args.seeds, "--seeds"),
+                  args.out, overrides=sets, workers=args.workers, scheduler=args.scheduler,
+                  progress=not args.no_progress)
+    if not table.empty:
+        pivot = table.pivot_table(index="penetration", columns="mechanism", values="rmse_m", aggfunc="mean")
+        print("RMSE [m], mean over seeds:")
+        print(pivot.round(3).to_string())
+    print(f"results in {args.out}")
     return 0
 
 
@@ -105,7 +131,7 @@ def _cmd_network(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"run": _cmd_run, "show": _cmd_show, "network": _cmd_network}
+    handlers = {"run": _cmd_run, "sweep": _cmd_sweep, "show": _cmd_show, "network": _cmd_network}
     try:
         return handlers[args.command](args)
     except IclError as exc:

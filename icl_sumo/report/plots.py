@@ -128,3 +128,25 @@ def run_figures(run_dir: Path) -> list[Path]:
         plot_error_time(table, run_dir / "error_time.png"),
         plot_error_scatter(table, run_dir / "error_scatter.png"),
     ]
+
+
+def plot_sweep(table: pd.DataFrame, png: Path) -> Path:
+    """RMSE against penetration rate per mechanism: mean over seeds, bars = min..max."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for mech, g in table.groupby("mechanism", sort=False):
+        stats = g.groupby("penetration")["rmse_m"].agg(["mean", "min", "max"]).sort_index()
+        x = stats.index.to_numpy(float)
+        ax.errorbar(x, stats["mean"], yerr=[stats["mean"] - stats["min"], stats["max"] - stats["mean"]],
+                    marker="o", capsize=3, label=str(mech))
+    ax.set_xlabel("penetration rate (share of vehicles connected)")
+    ax.set_ylabel("horizontal RMSE [m]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Localization error against penetration rate (mean over seeds, min-max bars)", fontsize=9)
+    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png

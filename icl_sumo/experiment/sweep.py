@@ -1,0 +1,184 @@
+"""Sweeps: one scenario over a grid of penetration rates x seeds, run in parallel.
+
+Each grid point is an ordinary run (its own folder ``pen<rate>_seed<seed>/`` with the usual
+outputs); libsumo allows one simulation per process, so runs go to separate processes:
+a dask.distributed cluster (``--scheduler tcp://host:8786`` for one beyond this machine,
+otherwise a local cluster of ``--workers`` single-threaded worker processes), or run one
+after another in this process with ``--workers 1``.
+
+A sweep can be resumed: runs whose manifest says ``complete`` are kept; an unfinished
+run folder is moved aside (``<name>.unfinished-<k>``, nothing is deleted) and run again.
+At the end ``sweep_summary.csv`` holds the overall row of every run and mechanism, and
+``sweep_rmse.png`` the RMSE against the penetration rate (mean and spread over seeds).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ConfigError, IclError
+from ..scenario import load_scenario
+from .record import atomic_write_csv
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    penetration: float
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"pen{self.penetration:g}_seed{self.seed}"
+
+
+def parse_floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"{what} {text!r} is not a comma-separated list of numbers, e.g. 0.1,0.3,0.5") from None
+
+
+def parse_ints(text: str, what: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"{what} {text!r} is not a comma-separated list of whole numbers, e.g. 1,2,3") from None
+
+
+def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str) -> str:
+    """Run one grid point (in a worker process). Returns the run folder."""
+    from .run import run_scenario
+
+    sc = load_scenario(scenario_path, [*overrides, f"traffic.penetration={point.penetration!r}", f"seed={point.seed}"])
+    return str(run_scenario(sc, Path(out_dir), progress=False, log=lambda _msg: None))
+
+
+def _is_complete(run_dir: Path) -> bool:
+    try:
+        return json.loads((run_dir / "manifest.json").read_text())["status"] == "complete"
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def _move_aside(run_dir: Path) -> None:
+    k = 1
+    while (aside := run_dir.with_name(f"{run_dir.name}.unfinished-{k}")).exists():
+        k += 1
+    run_dir.rename(aside)
+
+
+def sweep(
+    scenario_path: str | Path,
+    penetrations: Sequence[float],
+    seeds: Sequence[int],
+    out_dir: Path,
+    *,
+    overrides: Sequence[str] = (),
+    workers: int = 2,
+    scheduler: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> pd.DataFrame:
+    """Run the grid; returns (and writes) the sweep summary."""
+    if not penetrations or not seeds:
+        raise ConfigError("a sweep needs at least one penetration rate and one seed")
+    bad = [p for p in penetrations if not 0.0 <= p <= 1.0]
+    if bad:
+        raise ConfigError(f"--penetration {bad[0]} is out of range: expected rates in [0, 1]")
+    overrides = tuple(overrides)
+    load_scenario(scenario_path, overrides)  # validate before anything is written
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    points = [SweepPoint(float(p), int(s)) for p in penetrations for s in seeds]
+    todo = []
+    for pt in points:
+        run_dir = out_dir / pt.name
+        if _is_complete(run_dir):
+            continue
+        if run_dir.exists():
+            _move_aside(run_dir)
+        todo.append(pt)
+    if len(todo) < len(points):
+        log(f"{len(points) - len(todo)} of {len(points)} runs already complete; running {len(todo)}")
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), unit="run", desc="sweep", disable=not progress)
+    failures: list[str] = []
+    try:
+        if todo and (scheduler or workers > 1):
+            _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, failures)
+        else:
+            for pt in todo:
+                try:
+                    _run_point(str(scenario_path), overrides, pt, str(out_dir / pt.name))
+                except IclError as exc:
+                    failures.append(f"{pt.name}: {exc}")
+                bar.update(1)
+    finally:
+        bar.close()
+    table = collect(out_dir, points)
+    atomic_write_csv(out_dir / "sweep_summary.csv", table)
+    if not table.empty:
+        from ..report.plots import plot_sweep
+
+        plot_sweep(table, out_dir / "sweep_rmse.png")
+    if failures:
+        raise IclError(f"{len(failures)} run(s) of the sweep failed, first: {failures[0]} (re-run the sweep to retry them)")
+    return table
+
+
+def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, failures) -> None:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)
+        client = Client(cluster)
+    try:
+        futures = {
+            client.submit(_run_point, str(scenario_path), overrides, pt, str(out_dir / pt.name),
+                          key=f"icl-{out_dir.name}-{pt.name}", pure=False): pt
+            for pt in todo
+        }
+        for fut in as_completed(futures):
+            pt = futures[fut]
+            try:
+                fut.result()
+            except IclError as exc:
+                failures.append(f"{pt.name}: {exc}")
+            except Exception as exc:  # a worker died or the run crashed: keep the others going
+                failures.append(f"{pt.name}: {type(exc).__name__}: {exc}")
+            bar.update(1)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
+    """Overall summary rows of the complete runs of ``points``."""
+    rows = []
+    for pt in points:
+        run_dir = Path(out_dir) / pt.name
+        if not _is_complete(run_dir):
+            continue
+        s = pd.read_csv(run_dir / "summary.csv", dtype={"vehicle_id": str})
+        s = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
+        s.insert(0, "seed", pt.seed)
+        s.insert(0, "penetration", pt.penetration)
+        manifest = json.loads((run_dir / "manifest.json").read_text())
+        s["peak_vehicles"] = manifest.get("peak_vehicles", np.nan)
+        rows.append(s)
+    if not rows:
+        return pd.DataFrame(columns=["penetration", "seed", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
+    return pd.concat(rows, ignore_index=True)
