@@ -1,4 +1,7 @@
-"""Rush-hour demand on small real networks: seeded reproducibility, time profile, cache."""
+"""Rush-hour demand on small real networks: seeded reproducibility, time profile, cache.
+
+Uses the session fixture ``plymouth_net`` from conftest.py (real OSM network).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ import numpy as np
 import pytest
 
 from icl_sumo.errors import ConfigError
-from icl_sumo.network.build import ensure_network, sumo_binary
+from icl_sumo.network.build import sumo_binary
 from icl_sumo.traffic.demand import (
     DemandConfig,
     bin_rates,
@@ -22,11 +25,6 @@ SMALL = DemandConfig(
     begin_s=0.0, ramp_end_s=600.0, peak_end_s=900.0, end_s=1500.0,
     peak_veh_per_hour=3600.0, base_veh_per_hour=600.0, bin_s=60.0, min_distance_m=150.0,
 )
-
-
-@pytest.fixture(scope="module")
-def plymouth_net(tmp_path_factory):
-    return ensure_network("plymouth", cache_root=tmp_path_factory.mktemp("cache"))
 
 
 @pytest.fixture(scope="module")
