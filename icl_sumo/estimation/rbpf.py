@@ -338,9 +338,6 @@ class FastRbpfBank:
             starts = np.flatnonzero(np.r_[True, pf[1:] != pf[:-1]])
             rows = pf[starts]
             ll = np.zeros((f, self.n_particles))
-            if cfg.use_road:
-                lp = self.pair_log_likelihood(pf, pv, fix)
-                ll[rows] += np.add.reduceat(lp, starts, axis=0)
             if cfg.use_residual and fix.resid_a is not None and fix.resid_nu_m is not None:
                 a_i = np.asarray(fix.resid_a, float)[pv]  # [K, S, S]
                 b_i = np.einsum("kst,kt->ks", a_i, np.asarray(fix.resid_nu_m, float)[pv])
@@ -355,6 +352,9 @@ class FastRbpfBank:
                 quad = np.einsum("rps,rps->rp", c @ a_f, c)
                 ll[rows_r] += -0.5 * quad + np.einsum("rps,rs->rp", c, b_f)
             self._fresh[rows] = False
+            if cfg.use_road:  # after the fresh filters' particles are conditioned
+                lp = self.pair_log_likelihood(pf, pv, fix)
+                ll[rows] += np.add.reduceat(lp, starts, axis=0)
             self.log_w = normalise_log_weights(self.log_w + ll)
         return effective_sample_size(self.log_w)
 

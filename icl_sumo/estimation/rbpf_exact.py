@@ -1,0 +1,231 @@
+"""Exact reference RBPF for cooperative map matching: one EKF per particle and vehicle.
+
+This is the filter as the paper describes it (Algorithm 2): particles ``bias_m[P, S]``
+over the common pseudo-range errors, and for every particle ``p`` and member vehicle
+``i`` a 6-state EKF ``X = [x, vx, y, vy, b, bdot]`` fed the pseudo-ranges corrected by
+the particle, ``pr_i - C_p``. All ``P * V`` EKFs are one batch of pseudo-receivers for
+:func:`icl_sumo.gnss.receiver.kf_predict` / :func:`~icl_sumo.gnss.receiver.kf_update`.
+
+Per step: predict (random walk of ``C``, EKF prediction), update every EKF, log-weight +=
+innovation log-likelihood (if ``use_residual``) + road log-likelihood of the EKF's
+posterior position (if ``use_road``), normalise, estimate, resample (systematic) when ESS
+< threshold; the EKF states follow their particles' ancestors.
+
+On its first step the filter draws its particles from the prior times the first epoch's
+pseudo-range residual likelihood (:func:`~icl_sumo.estimation.rbpf.condition_prior`, the
+same start as the fast filter). A vehicle joining the filter starts, for every particle, from the WLS fix of ``pr - C_p``
+(as a receiver starts from its first fix; no EKF update that epoch); a vehicle not passed
+in a step leaves the filter. Random numbers are drawn in the same order and shapes as a
+one-filter :class:`icl_sumo.estimation.rbpf.FastRbpfBank`, so the two filters see the same
+prior, random walk and resampling uniforms.
+
+It is slow (``P * V`` EKFs with ``S x S`` innovation matrices per step): it exists to
+check the fast filter and for the benchmark.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Hashable, Sequence
+
+import numpy as np
+
+from ..errors import IclError
+from ..gnss.receiver import IVX, IVY, IX, IY, ReceiverConfig, kf_init_from_fix, kf_predict, kf_update, wls_fix
+from .config import EstimationConfig
+from .mapmatch import road_log_likelihood
+from .rbpf import (
+    align_columns,
+    condition_prior,
+    effective_sample_size,
+    fix_input_from_receiver,
+    normalise_log_weights,
+    systematic_resample,
+)
+
+
+@dataclass(frozen=True)
+class ExactStep:
+    """One step of :class:`ExactRbpf` for the ``V`` vehicles passed in (their order).
+
+    xy_m: ``[V, 2]`` weighted-mean positions; bias_m: ``[S]`` weighted-mean common error;
+    ess: ESS after the update (before resampling); resampled: bool.
+    """
+
+    xy_m: np.ndarray
+    bias_m: np.ndarray
+    ess: float
+    resampled: bool
+
+
+class ExactRbpf:
+    """One RBPF with an EKF per particle and member vehicle (the reference)."""
+
+    def __init__(
+        self,
+        config: EstimationConfig,
+        lane_map,
+        frame,
+        rng: np.random.Generator,
+        receiver: ReceiverConfig | None = None,
+    ) -> None:
+        self.config = config
+        self.lane_map = lane_map
+        self.frame = frame
+        self.rng = rng
+        self.receiver = receiver or ReceiverConfig()
+        self._noise = self.receiver.kf_noise()
+        self.n_particles = int(config.n_particles)
+        self.prn = np.zeros(0, dtype=int)
+        self.bias_m: np.ndarray | None = None  # [P, S]
+        self.log_w = np.full(self.n_particles, -np.log(self.n_particles))
+        self.members: list[Hashable] = []
+        self.mean = np.zeros((self.n_particles, 0, 6))
+        self.cov = np.zeros((self.n_particles, 0, 6, 6))
+        self._t_s: float | None = None
+
+    # -- structure --------------------------------------------------------------------
+    def _set_satellites(self, prn: np.ndarray) -> None:
+        if self.bias_m is None or np.array_equal(prn, self.prn):
+            self.prn = prn
+            return
+        src, new = align_columns(self.prn, prn)
+        p = self.n_particles
+        out = np.empty((p, len(prn)))
+        out[:, ~new] = self.bias_m[:, src[~new]]
+        if new.any():
+            out[:, new] = self.config.prior_sigma_m * self.rng.standard_normal((1, p, int(new.sum())))[0]
+        self.bias_m = out
+        self.prn = prn
+
+    def _init_members(self, pr_m: np.ndarray, sat_ecef_m, sigma_m, valid) -> tuple[np.ndarray, np.ndarray]:
+        """Per-particle EKF starts for ``V_new`` vehicles: ``[P, V_new, 6]``, ``[P, V_new, 6, 6]``."""
+        p, s = self.bias_m.shape
+        v = pr_m.shape[0]
+        pr = (pr_m[None, :, :] - self.bias_m[:, None, :]).reshape(p * v, s)
+        sig = np.broadcast_to(sigma_m, (v, s))
+        ok = np.broadcast_to(valid, (v, s))
+        sig_n = np.broadcast_to(sig[None], (p, v, s)).reshape(p * v, s)
+        ok_n = np.broadcast_to(ok[None], (p, v, s)).reshape(p * v, s)
+        fix = wls_fix(pr, sat_ecef_m, self.frame, sigma_m=sig_n, valid=ok_n)
+        if not np.all(np.isfinite(fix.xy_m)):
+            raise IclError("exact RBPF: a joining vehicle has fewer than 3 valid satellites; fix: pass only vehicles with a fix")
+        m0, c0 = kf_init_from_fix(
+            fix, vel_sigma_mps=self.receiver.init_vel_sigma_mps, drift_sigma_mps=self.receiver.init_drift_sigma_mps
+        )
+        return m0.reshape(p, v, 6), c0.reshape(p, v, 6, 6)
+
+    # -- the step ---------------------------------------------------------------------
+    def step(
+        self,
+        t_s: float,
+        vehicle_ids: Sequence[Hashable],
+        prn: Sequence[int],
+        pr_m: np.ndarray,
+        sat_ecef_m: np.ndarray,
+        sigma_m: np.ndarray,
+        valid: np.ndarray | None = None,
+    ) -> ExactStep:
+        """Advance to ``t_s`` with the members' pseudo-ranges.
+
+        ``vehicle_ids[V]``, ``prn[S]``, ``pr_m[V, S]`` (NaN = not measured),
+        ``sat_ecef_m[S, 3]``, ``sigma_m[V, S]`` (noise std for the EKFs), ``valid[V, S]``.
+        """
+        cfg = self.config
+        ids = list(vehicle_ids)
+        prn = np.asarray(prn, dtype=int).ravel()
+        pr = np.atleast_2d(np.asarray(pr_m, float))
+        v, s = pr.shape
+        if len(ids) != v or len(prn) != s:
+            raise IclError("exact RBPF: vehicle_ids/prn do not match pr_m's shape [V, S]")
+        ok = np.isfinite(pr) if valid is None else (np.asarray(valid, bool) & np.isfinite(pr))
+        sig = np.broadcast_to(np.asarray(sigma_m, float), (v, s))
+        pr0 = np.where(ok, pr, 0.0)
+        p = self.n_particles
+
+        # satellites, then (first step) the prior: same order as the fast bank
+        self._set_satellites(prn)
+        first = self.bias_m is None
+        if first:
+            self.bias_m = cfg.prior_sigma_m * self.rng.standard_normal((1, p, s))[0]
+        dt = 0.0 if self._t_s is None else float(t_s) - self._t_s
+        self._t_s = float(t_s)
+
+        # predict the common errors
+        sig_rw = cfg.random_walk_sigma_mps * np.sqrt(max(dt, 0.0))
+        if sig_rw > 0.0 and self.bias_m.size:
+            self.bias_m = self.bias_m + sig_rw * self.rng.standard_normal((1, p, s))[0]
+
+        if first and cfg.use_residual and v:
+            # start from prior x residual likelihood of the first epoch (as the fast filter)
+            wls = wls_fix(pr, sat_ecef_m, self.frame, sigma_m=sig, valid=ok)
+            fi = fix_input_from_receiver(wls, prn, pr_m=pr, sat_ecef_m=sat_ecef_m, frame=self.frame, sigma_m=sig, valid=ok)
+            a = fi.resid_a.sum(axis=0)
+            b = np.einsum("vst,vt->s", fi.resid_a, fi.resid_nu_m)
+            self.bias_m = condition_prior(self.bias_m[None], cfg.prior_sigma_m, a[None], b[None])[0]
+
+        # members: keep (predict + update) or start
+        old = {k: j for j, k in enumerate(self.members)}
+        prev = np.array([old.get(k, -1) for k in ids], dtype=int)
+        kept = prev >= 0
+        mean = np.empty((p, v, 6))
+        cov = np.empty((p, v, 6, 6))
+        ll = np.zeros(p)
+        if kept.any():
+            kv = np.flatnonzero(kept)
+            m = self.mean[:, prev[kv]].reshape(-1, 6)
+            c = self.cov[:, prev[kv]].reshape(-1, 6, 6)
+            m, c = kf_predict(m, c, dt, self._noise)
+            nk = len(kv)
+            prc = (pr0[None, kv, :] - self.bias_m[:, None, :]).reshape(p * nk, s)
+            okn = np.broadcast_to(ok[None, kv], (p, nk, s)).reshape(p * nk, s)
+            sgn = np.broadcast_to(sig[None, kv], (p, nk, s)).reshape(p * nk, s)
+            up = kf_update(m, c, prc, sat_ecef_m, self.frame, sgn, okn)
+            mean[:, kv] = up.mean.reshape(p, nk, 6)
+            cov[:, kv] = up.cov.reshape(p, nk, 6, 6)
+            if cfg.use_residual:
+                ll += up.loglik.reshape(p, nk).sum(axis=1)
+        if (~kept).any():
+            nv = np.flatnonzero(~kept)
+            m0, c0 = self._init_members(pr0[nv], sat_ecef_m, sig[nv], ok[nv])
+            mean[:, nv] = m0
+            cov[:, nv] = c0
+        self.members = ids
+        self.mean, self.cov = mean, cov
+
+        # road likelihood of every particle's posterior position
+        if cfg.use_road and v:
+            cxy = cov[:, :, [IX, IY]][:, :, :, [IX, IY]]
+            vel = mean[:, :, [IVX, IVY]] if cfg.use_heading else None
+            if vel is not None and (~kept).any():
+                vel = vel.copy()
+                vel[:, ~kept] = 0.0  # just started: velocity unknown
+            ll += road_log_likelihood(
+                self.lane_map,
+                mean[:, :, IX],
+                mean[:, :, IY],
+                cxy,
+                floor=cfg.likelihood_floor,
+                max_dist_m=cfg.match_max_dist_m,
+                min_sigma_m=cfg.min_cross_sigma_m,
+                vel_mps=vel,
+                heading_min_speed_mps=cfg.heading_min_speed_mps,
+                heading_tol_deg=cfg.heading_tol_deg,
+            ).sum(axis=1)
+        self.log_w = normalise_log_weights(self.log_w + ll)
+        ess = float(effective_sample_size(self.log_w))
+
+        # estimate
+        w = np.exp(self.log_w)
+        xy = np.einsum("p,pvk->vk", w, mean[:, :, [IX, IY]])
+        bias = w @ self.bias_m
+
+        # resample
+        resampled = ess < cfg.resample_ess_fraction * p
+        if resampled:
+            idx = systematic_resample(self.log_w[None], self.rng.random(1))[0]
+            self.bias_m = self.bias_m[idx]
+            self.mean = self.mean[idx]
+            self.cov = self.cov[idx]
+            self.log_w = np.full(p, -np.log(p))
+        return ExactStep(xy, bias, ess, bool(resampled))
