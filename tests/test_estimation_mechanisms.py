@@ -1,0 +1,135 @@
+"""Cooperation groups and the raw / centralized / decentralized mechanism runner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icl_sumo.errors import ConfigError, IclError
+from icl_sumo.estimation.config import EstimationConfig
+from icl_sumo.estimation.groups import centralized_components, component_pairs, decentralized_groups
+from icl_sumo.estimation.mechanisms import MechanismRunner, assign_component_keys
+from test_estimation_synth import grid_lane_map, make_scenario, receiver_fixes, road_lanes  # noqa: F401
+
+
+# ---------------------------------------------------------------------------------------
+# groups
+# ---------------------------------------------------------------------------------------
+def test_components_chain_and_lone_vehicles():
+    xy = np.array([[0, 0], [100, 0], [200, 0], [1000, 0], [np.nan, 0], [1100, 0], [5000, 0]], float)
+    lab = centralized_components(xy, 150.0)
+    assert lab.tolist() == [0, 0, 0, 1, -1, 1, 2]  # chained through the middle car; NaN in none
+    g, m = component_pairs(lab)
+    assert g.tolist() == [0, 0, 0, 1, 1, 2] and m.tolist() == [0, 1, 2, 3, 5, 6]
+
+
+def test_decentralized_neighbourhoods_nearest_first_and_capped():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 300, (80, 2))
+    h, m = decentralized_groups(xy, 150.0, 30)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    for i in range(80):
+        mem = m[h == i]
+        assert mem[0] == i  # self first
+        others = mem[1:]
+        assert len(others) == min(30, int(((d[i] <= 150.0) & (np.arange(80) != i)).sum()))
+        assert np.all(d[i, others] <= 150.0)
+        assert np.all(np.diff(d[i, others]) >= 0)  # nearest first
+        rest = np.setdiff1d(np.flatnonzero(d[i] <= 150.0), np.r_[i, others])
+        if rest.size:  # the cap keeps the nearest
+            assert len(others) == 30
+            assert d[i, rest].min() >= d[i, others].max()
+    # lone vehicle: only itself
+    h, m = decentralized_groups(np.array([[0.0, 0.0], [500.0, 0.0]]), 150.0, 30)
+    assert h.tolist() == [0, 1] and m.tolist() == [0, 1]
+
+
+def test_component_keys_persist_through_merge_and_split():
+    ids = ["a", "b", "c", "d", "e"]
+    # step 1: {a, b, c} and {d, e}
+    keys, parents, nxt = assign_component_keys(np.array([0, 0, 0, 1, 1]), ids, {}, 0)
+    assert keys == [0, 1] and parents == [None, None] and nxt == 2
+    owner = {v: keys[c] for v, c in zip(ids, [0, 0, 0, 1, 1])}
+    # step 2: all merge -> the filter that brings most members (0) survives
+    keys, parents, nxt = assign_component_keys(np.array([0, 0, 0, 0, 0]), ids, owner, nxt)
+    assert keys == [0] and parents == [0]
+    owner = {v: 0 for v in ids}
+    # step 3: split into {a, b, c} (keeps key 0) and {d, e} (new key, copy of filter 0)
+    keys, parents, nxt = assign_component_keys(np.array([1, 1, 1, 0, 0]), ids, owner, nxt)
+    assert keys == [2, 0] and parents == [0, 0] and nxt == 3
+
+
+# ---------------------------------------------------------------------------------------
+# the runner
+# ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def town(grid_lane_map):
+    """Eight cars: two crossing clusters about 200 m apart (range 150 m: two components)."""
+    ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
+    lanes = np.r_[ew[[0, 1, 5, 9]], ns[[1, 2, 6, 10]]]
+    sc = make_scenario(grid_lane_map, lanes, n_epochs=200, seed=4, shift_xy_m=(3.0, -3.0))
+    return sc, receiver_fixes(sc)
+
+
+def _run(lane_map, sc, fixes, cfg, seed=0, n=None, drop=None):
+    run = MechanismRunner(cfg, lane_map, np.random.default_rng(seed), frame=sc.frame)
+    out = []
+    for k, f in enumerate(fixes[:n]):
+        keep = np.arange(len(sc.ids)) if drop is None or not (drop[0] <= k < drop[1]) else np.arange(len(sc.ids) - 2)
+        fk = type(f)(*(np.asarray(getattr(f, name))[keep] for name in f.__dataclass_fields__))
+        out.append((keep, run.step(sc.t_s[k], [sc.ids[i] for i in keep], fk, sc.prn, pr_m=sc.pr_m[k][keep],
+                                   sat_ecef_m=sc.sat_ecef_m[k], sigma_m=sc.sigma_m[keep])))
+    return run, out
+
+
+def _errors(sc, out, mech, last=60):
+    e = [np.hypot(st.by_mechanism[mech].x_m - sc.truth_xy_m[k, keep, 0], st.by_mechanism[mech].y_m - sc.truth_xy_m[k, keep, 1]).mean()
+         for k, (keep, st) in enumerate(out)]
+    return float(np.mean(e[-last:]))
+
+
+def test_runner_all_mechanisms_reduce_error(grid_lane_map, town):
+    sc, fixes = town
+    run, out = _run(grid_lane_map, sc, fixes, EstimationConfig(range_m=250.0))
+    raw, cen, dec = (_errors(sc, out, m) for m in ("raw", "centralized", "decentralized"))
+    print(f"raw {raw:.2f} centralized {cen:.2f} decentralized {dec:.2f} m")
+    last = out[-1][1]
+    assert set(last.by_mechanism) == {"raw", "centralized", "decentralized"}
+    v = len(sc.ids)
+    for est in last.by_mechanism.values():
+        assert est.x_m.shape == (v,) and est.ess.shape == (v,) and est.bias_m.shape == (v, len(sc.prn))
+    assert np.all(np.isnan(last.by_mechanism["raw"].ess))
+    e = last.by_mechanism["centralized"].ess
+    assert np.all((e >= 1) & (e <= 200))
+    assert cen < 0.5 * raw and dec < 0.6 * raw
+
+
+def test_runner_reproducible_and_vehicles_leave_and_rejoin(grid_lane_map, town):
+    sc, fixes = town
+    cfg = EstimationConfig(n_particles=50)
+    _, a = _run(grid_lane_map, sc, fixes, cfg, seed=3, n=60, drop=(20, 40))
+    _, b = _run(grid_lane_map, sc, fixes, cfg, seed=3, n=60, drop=(20, 40))
+    for (ka, sa), (kb, sb) in zip(a, b):
+        for m in sa.by_mechanism:
+            assert np.array_equal(sa.by_mechanism[m].x_m, sb.by_mechanism[m].x_m, equal_nan=True)
+    assert len(a[30][1].vehicle_ids) == len(sc.ids) - 2
+    assert np.all(np.isfinite(a[30][1].by_mechanism["decentralized"].x_m))
+    assert np.all(np.isfinite(a[-1][1].by_mechanism["centralized"].x_m))
+
+
+def test_runner_update_every_holds_the_estimate(grid_lane_map, town):
+    sc, fixes = town
+    run, out = _run(grid_lane_map, sc, fixes, EstimationConfig(update_every=5, mechanisms=("raw", "decentralized")), n=40)
+    assert [st.updated for _, st in out[:6]] == [True, False, False, False, False, True]
+    assert "centralized" not in out[0][1].by_mechanism
+    held = out[3][1].by_mechanism["decentralized"]
+    assert np.all(np.isfinite(held.x_m)) and np.all(np.isfinite(held.ess))
+
+
+def test_runner_errors(grid_lane_map, town):
+    sc, fixes = town
+    with pytest.raises(ConfigError, match="filter_kind"):
+        MechanismRunner(EstimationConfig(filter_kind="exact"), grid_lane_map, np.random.default_rng(0))
+    run = MechanismRunner(EstimationConfig(), grid_lane_map, np.random.default_rng(0))
+    with pytest.raises(IclError, match="bias_to_xy"):
+        run.step(0.0, sc.ids, fixes[0], sc.prn[:-1])
