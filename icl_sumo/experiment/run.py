@@ -28,7 +28,9 @@ import numpy as np
 import tomli_w
 
 from ..errors import ConfigError, IclError
+from ..estimation.mechanisms import MechanismRunner
 from ..gnss.simulator import GnssSimulator, raw_fixes
+from ..network.lanes import LaneMap
 from ..network.build import ensure_network
 from ..network.geo import GeoFrame
 from ..scenario import Scenario, scenario_to_dict
@@ -254,11 +256,19 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
     per_epoch = gnss_steps_per_epoch(scenario)
     every = max(1, int(round(scenario.output.record_every_s / dt))) if scenario.output.record_every_s > 0 else 1
     every = max(per_epoch, every - every % per_epoch)  # record only at GNSS epochs
+    coop = [m for m in scenario.estimation.mechanisms if m != "raw"]
     columns = list(TRUTH_COLUMNS) + GNSS_COLUMNS + mechanism_columns("raw")
+    for mech in coop:
+        columns += mechanism_columns(mech)
     gnss = GnssSimulator(scenario.gnss, inputs.frame, inputs.seeds.gnss, ref_xy_m=network_centre_xy(inputs.net_path))
     receivers = gnss.receiver_bank()
+    runner = None
+    if coop:
+        lane_map = LaneMap.from_net(inputs.net_path)
+        runner = MechanismRunner(scenario.estimation, lane_map, np.random.default_rng(inputs.seeds.estimation),
+                                 frame=inputs.frame)
     rows = 0
-    timers = {"sumo_s": 0.0, "gnss_s": 0.0, "record_s": 0.0}
+    timers = {"sumo_s": 0.0, "gnss_s": 0.0, "estimation_s": 0.0, "record_s": 0.0}
     with SumoSession(inputs.sumo_cmd, penetration=scenario.traffic.penetration,
                      penetration_key=inputs.seeds.penetration_key) as sumo, \
             CsvStream(out / "vehicles.csv", columns) as table:
@@ -287,14 +297,26 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
                 fix = raw_fixes(receivers, epoch, frame.vehicle_id)
                 t2 = time.perf_counter()
                 timers["gnss_s"] += t2 - t1
+                estimates = {}
+                if runner is not None:
+                    # the estimators see only what vehicles know: fixes, pseudo-ranges, ephemeris
+                    est = runner.step(epoch.t_s, frame.vehicle_id, fix, epoch.prn, pr_m=epoch.pr_m,
+                                      sat_ecef_m=epoch.sat_ecef_m, sigma_m=epoch.sigma_m, valid=epoch.valid)
+                    estimates = est.by_mechanism
+                t3 = time.perf_counter()
+                timers["estimation_s"] += t3 - t2
                 if k % every == 0:
                     block = _truth_block(frame, inputs.frame)
                     block["n_sats"] = fix.n_sats
                     block["hdop"] = fix.hdop
                     block.update(error_block("raw", fix.xy_m, frame))
+                    for mech in coop:
+                        e = estimates[mech]
+                        block.update(error_block(mech, np.stack([e.x_m, e.y_m], axis=-1), frame))
+                        block[f"{mech}_ess"] = e.ess
                     table.write(block)
                     rows += frame.n_connected
-                timers["record_s"] += time.perf_counter() - t2
+                timers["record_s"] += time.perf_counter() - t3
             bar.update(dt, vehicles=frame.n_vehicles, connected=frame.n_connected)
         bar.close()
         meas_wall = time.perf_counter() - t_wall
@@ -343,3 +365,7 @@ def _finish(out: Path, scenario: Scenario, log: Callable[[str], None]) -> None:
     atomic_write_csv(out / "summary.csv", summary)
     if not summary.empty:
         log(format_overall(summary))
+    if scenario.output.figures and not summary.empty:
+        from ..report.plots import run_figures
+
+        run_figures(out)

@@ -5,20 +5,27 @@ Error budget (1-sigma, metres; single-frequency L1 C/A, broadcast corrections ap
 =============================  =========  ===========  =========================================
 component                      default    correlation  source
 =============================  =========  ===========  =========================================
-satellite clock + orbit        1.0        GM, 2 h      GPS SPS Performance Standard 2008/2020:
+satellite clock + orbit        1.5        GM, 2 h      GPS SPS Performance Standard 2008/2020:
                                                        SIS URE <= 7.8 m 95 %, observed ~0.6-1 m
-                                                       RMS (2015); Kaplan & Hegarty 2017 Tab. 7.x
-ionosphere residual            50 % of    GM, 30 min   Klobuchar removes ~50 % RMS (Klobuchar
-                               Klobuchar                1987; IS-GPS-200 20.3.3.5.2.5)
-troposphere zenith residual    0.1        GM, 1 h      model residual 0.1-0.2 m zenith (Misra &
+                                                       RMS (2015); budgets of low-cost receivers
+                                                       use 1.5-2 m (Kaplan & Hegarty 2017 Tab. 7.x)
+ionosphere residual            100 % of   GM, 30 min   Klobuchar removes ~50 % RMS of the true
+                               Klobuchar               delay (Klobuchar 1987), so the residual is
+                                                       as large as the model; 2015 was near solar
+                                                       maximum (IS-GPS-200 20.3.3.5.2.5)
+troposphere zenith residual    0.2        GM, 1 h      model residual 0.1-0.2 m zenith (Misra &
                                x mapping               Enge 2011 Sec. 5.3), mapping 1/sin-like
-receiver noise (zenith)        0.5        white        low-cost code noise 0.25-1 m
-multipath (zenith)             0.8        GM, 15 s     urban multipath 0.5-2 m (Kaplan Tab. 7.x)
+receiver noise (zenith)        0.3        white        low-cost code noise 0.25-1 m
+multipath (zenith)             0.5        GM, 15 s     open-sky vehicle antenna 0.2-1 m, urban
+                                                       0.5-2 m (Kaplan Tab. 7.x)
 =============================  =========  ===========  =========================================
 
 Non-common sigmas grow with elevation as ``sqrt(0.5 + 0.5 / sin^2 el)`` (= 1 at zenith,
-4.1 at 10 deg; the RTKLIB-style ``a^2 + b^2/sin^2 el`` with a = b). The resulting UERE is
-~2-4 m and a single receiver's horizontal error a few metres (GPS SPS: <= 9 m 95 %).
+4.1 at 10 deg; the RTKLIB-style ``a^2 + b^2/sin^2 el`` with a = b). The common part
+dominates, as DESIGN.md's budget asks (~5 m 1-sigma UERE for single-frequency receivers,
+GPS SPS <= 9 m horizontal 95 %): a single receiver's horizontal error is 2-4 m RMS on
+the default date (see tools/gnss_static.py). ``common_scale`` and ``noncommon_scale``
+scale either part for sensitivity studies.
 """
 
 from __future__ import annotations
@@ -44,16 +51,16 @@ class GnssConfig:
     common_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every common (satellite) error")
     noncommon_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every receiver noise / multipath error")
     # common errors
-    sat_clock_orbit_sigma_m: float = param(1.0, lo=0.0, doc="satellite clock+orbit residual 1-sigma [m] (SIS URE)")
+    sat_clock_orbit_sigma_m: float = param(1.5, lo=0.0, doc="satellite clock+orbit residual 1-sigma [m] (SIS URE)")
     sat_clock_orbit_tau_s: float = param(7200.0, lo=1.0, doc="its Gauss-Markov correlation time [s]")
-    iono_residual_fraction: float = param(0.5, lo=0.0, hi=2.0, doc="1-sigma iono residual as a fraction of Klobuchar")
+    iono_residual_fraction: float = param(1.0, lo=0.0, hi=2.0, doc="1-sigma iono residual as a fraction of Klobuchar")
     iono_tau_s: float = param(1800.0, lo=1.0, doc="iono residual correlation time [s]")
-    tropo_zenith_sigma_m: float = param(0.1, lo=0.0, doc="troposphere zenith residual 1-sigma [m]")
+    tropo_zenith_sigma_m: float = param(0.2, lo=0.0, doc="troposphere zenith residual 1-sigma [m]")
     tropo_tau_s: float = param(3600.0, lo=1.0, doc="troposphere residual correlation time [s]")
     gradient_sigma_m_per_km: float = param(0.0, lo=0.0, doc="spatial gradient of the common error [m/km] (0 = uniform)")
     # non-common errors
-    noise_sigma_m: float = param(0.5, lo=0.0, doc="white receiver code noise at zenith, 1-sigma [m]")
-    multipath_sigma_m: float = param(0.8, lo=0.0, doc="multipath at zenith, 1-sigma [m]")
+    noise_sigma_m: float = param(0.3, lo=0.0, doc="white receiver code noise at zenith, 1-sigma [m]")
+    multipath_sigma_m: float = param(0.5, lo=0.0, doc="multipath at zenith, 1-sigma [m]")
     multipath_tau_s: float = param(15.0, lo=0.01, doc="multipath Gauss-Markov correlation time [s]")
     rx_clock_h0: float = param(2e-19, lo=0.0, doc="true receiver clock Allan h0 [s] (TCXO)")
     rx_clock_h_2: float = param(2e-20, lo=0.0, doc="true receiver clock Allan h-2 [1/s] (TCXO)")
