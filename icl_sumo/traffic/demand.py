@@ -83,7 +83,7 @@ class DemandConfig:
     ramp_end_s: float = param(2700.0, lo=0.0, doc="rate reaches the peak (07:45)")
     peak_end_s: float = param(4500.0, lo=0.0, doc="rate leaves the peak (08:15)")
     end_s: float = param(7200.0, lo=1.0, doc="last departure; rate back to base (09:00)")
-    peak_veh_per_hour: float = param(7000.0, lo=0.0, hi=100000.0, doc="insertion rate at the peak")
+    peak_veh_per_hour: float = param(6000.0, lo=0.0, hi=100000.0, doc="insertion rate at the peak")
     base_veh_per_hour: float = param(2000.0, lo=0.0, hi=100000.0, doc="insertion rate at begin_s and end_s")
     bin_s: float = param(60.0, lo=1.0, hi=3600.0, doc="width of the constant-rate bins")
     residential_origin_factor: float = param(
@@ -92,13 +92,13 @@ class DemandConfig:
     fringe_factor: float = param(
         20.0, lo=0.0, hi=1000.0, doc="origin weight of major roads entering at the boundary (x length factor)"
     )
-    attraction_radius_m: float = param(600.0, lo=50.0, hi=5000.0, doc="1-sigma radius of each attractor")
+    attraction_radius_m: float = param(800.0, lo=50.0, hi=5000.0, doc="1-sigma radius of each attractor")
     downtown_weight: float = param(1.0, lo=0.0, hi=100.0, doc="destination attraction of downtown")
     central_campus_weight: float = param(1.5, lo=0.0, hi=100.0, doc="attraction of Central Campus")
     north_campus_weight: float = param(1.0, lo=0.0, hi=100.0, doc="attraction of North Campus")
     medical_center_weight: float = param(1.5, lo=0.0, hi=100.0, doc="attraction of the medical centre")
-    background_dst_weight: float = param(0.15, lo=0.0, hi=100.0, doc="destination weight everywhere else")
-    min_distance_m: float = param(1000.0, lo=0.0, hi=50000.0, doc="minimum straight-line trip length")
+    background_dst_weight: float = param(0.3, lo=0.0, hi=100.0, doc="destination weight everywhere else")
+    min_distance_m: float = param(2500.0, lo=0.0, hi=50000.0, doc="minimum straight-line trip length")
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` if the profile times are out of order."""
