@@ -1,0 +1,55 @@
+"""Cooperative map matching end to end: real SUMO traffic (the Plymouth crossroad), real
+GPS orbits, simulated common + non-common errors, the default fast RBPF.
+
+These are the tests that catch a filter that does nothing: with road constraints the
+centralized estimate must be well below the raw GNSS error; without them it must not be.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from icl_sumo.experiment.run import run_scenario
+from icl_sumo.scenario import load_scenario
+from icl_sumo.settings import PROJECT_ROOT
+
+CROSSROAD = PROJECT_ROOT / "scenarios" / "crossroad4"
+
+
+def _overall(tmp_path, seed: int, use_road: bool) -> dict:
+    flag = "true" if use_road else "false"
+    # without the road, the residual likelihood is switched off too: then the filter has no
+    # information on the common error at all and must not beat the raw fix
+    sc = load_scenario(CROSSROAD, [
+        f"seed={seed}", "sumo.duration_s=60.0", 'estimation.mechanisms=["raw", "centralized"]',
+        f"estimation.use_road={flag}", f"estimation.use_residual={flag}", "output.figures=false",
+    ])
+    out = run_scenario(sc, tmp_path / f"s{seed}-{use_road}", progress=False, log=lambda m: None)
+    s = pd.read_csv(out / "summary.csv")
+    s = s[s["vehicle_id"] == "ALL"].set_index("mechanism")["rmse_m"]
+    return s.to_dict()
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_road_constraints_remove_most_of_the_common_error(tmp_path, isolated_cache, seed):
+    on = _overall(tmp_path, seed, True)
+    off = _overall(tmp_path, seed, False)
+    assert on["raw"] == off["raw"]  # same traffic and same GNSS errors
+    assert on["centralized"] < 0.6 * on["raw"], on
+    assert off["centralized"] > 0.8 * off["raw"], off
+    assert on["centralized"] < 0.7 * off["centralized"]
+
+
+def test_ess_and_members_are_recorded(tmp_path, isolated_cache):
+    sc = load_scenario(CROSSROAD, ["sumo.duration_s=3.0", "output.figures=false"])
+    out = run_scenario(sc, tmp_path / "ess", progress=False, log=lambda m: None)
+    table = pd.read_csv(out / "vehicles.csv")
+    n = sc.estimation.n_particles
+    for mech in ("centralized", "decentralized"):
+        ess = table[f"{mech}_ess"].to_numpy()
+        assert np.all((ess >= 1.0 - 1e-9) & (ess <= n + 1e-9))
+        # along and cross components make up the horizontal error
+        err = np.hypot(table[f"{mech}_along_err_m"], table[f"{mech}_cross_err_m"])
+        assert np.allclose(err, table[f"{mech}_err_m"], atol=2e-4)
