@@ -242,3 +242,65 @@ def test_lane_index_and_errors(grid_net, tmp_path):
         LaneMap.from_net(tmp_path / "missing.net.xml")
     with pytest.raises(IclError, match="vclass"):
         LaneMap.from_net(grid_net, vclass="no_such_class")
+
+
+# ---------------------------------------------------------------- grouped (per-vehicle) queries
+
+def _particle_clouds(lm, seed, n_veh=120, n_pts=150):
+    """Vehicles at random lane points with particle clouds of 0.3 m .. 300 m spread, some off the map."""
+    rng = np.random.default_rng(seed)
+    seg = rng.integers(0, len(lm.seg_lane), n_veh)
+    c = lm.seg_a_m[seg] + rng.uniform(0, 1, (n_veh, 1)) * (lm.seg_b_m[seg] - lm.seg_a_m[seg])
+    spread = rng.choice([0.3, 2.0, 8.0, 30.0, 300.0], n_veh)
+    xy = c[:, None, :] + spread[:, None, None] * rng.standard_normal((n_veh, n_pts, 2))
+    xy[:3] += 1e4  # off the map
+    xy[3, :7] = np.nan
+    xy[4] = c[4]  # all particles on one point (radius 0)
+    return xy
+
+
+@pytest.mark.parametrize("which", ["annarbor", "plymouth"])
+def test_nearest_grouped_is_nearest(which, annarbor_net, plymouth_net):
+    from icl_sumo.estimation.mapmatch import road_log_likelihood
+
+    lm = LaneMap.from_net(annarbor_net if which == "annarbor" else plymouth_net)
+    xy = _particle_clouds(lm, seed=3)
+    v, p = xy.shape[:2]
+    group = np.arange(v)[:, None]
+    rng = np.random.default_rng(4)
+    shuffle = rng.permutation(v)  # groups need not be sorted
+    for max_dist in (None, 50.0):
+        a = lm.nearest(xy[..., 0], xy[..., 1], max_dist_m=max_dist)
+        b = lm.nearest_grouped(xy[..., 0], xy[..., 1], group, max_dist_m=max_dist)
+        c = lm.nearest_grouped(xy[shuffle, :, 0], xy[shuffle, :, 1], group[shuffle], max_dist_m=max_dist, max_pieces=10**9)
+        for field in ("lane", "distance_m", "lateral_m", "along_m", "heading_deg", "width_m"):
+            np.testing.assert_array_equal(getattr(b, field), getattr(a, field), err_msg=field)
+            np.testing.assert_array_equal(getattr(c, field), getattr(a, field)[shuffle], err_msg=field)
+        assert np.all(a.lane[:3] == -1) == (max_dist is not None)
+    # the road likelihood with the direction-of-travel test (velocity per vehicle) is unchanged
+    vel = rng.normal(0, 8, (v, 1, 2))
+    cov = np.broadcast_to(np.diag([4.0, 1.0]), (v, 1, 2, 2))
+    kw = dict(floor=1e-3, max_dist_m=50.0, min_sigma_m=1.0, vel_mps=vel)
+    np.testing.assert_array_equal(road_log_likelihood(lm, xy[..., 0], xy[..., 1], cov, group=group, **kw),
+                                  road_log_likelihood(lm, xy[..., 0], xy[..., 1], cov, **kw))
+
+
+def test_segments_near_matches_brute_force(plymouth_net):
+    lm = LaneMap.from_net(plymouth_net)
+    rng = np.random.default_rng(8)
+    lo, hi = lm.seg_a_m.min(0), lm.seg_a_m.max(0)
+    cx, cy = rng.uniform(lo, hi, (40, 2)).T
+    r = rng.uniform(0, 60, 40)
+    r[0] = np.nan
+    cand, count = lm.segments_near(cx, cy, r)
+    a, d = lm.seg_a_m, lm.seg_b_m - lm.seg_a_m
+    len2 = (d ** 2).sum(1)
+    t = ((cx[:, None] - a[:, 0]) * d[:, 0] + (cy[:, None] - a[:, 1]) * d[:, 1]) / np.where(len2 > 0, len2, 1.0)
+    t = np.clip(t, 0, 1)
+    dist = np.hypot(cx[:, None] - a[:, 0] - t * d[:, 0], cy[:, None] - a[:, 1] - t * d[:, 1])
+    assert count[0] == 0 and cand.shape == (40, count.max())
+    for g in range(1, 40):
+        got = cand[g, :count[g]]
+        assert np.all(np.diff(got) > 0) and np.all(cand[g, count[g]:] == -1)
+        want = np.flatnonzero(dist[g] <= r[g])
+        np.testing.assert_array_equal(got, want)

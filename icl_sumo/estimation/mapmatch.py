@@ -61,6 +61,7 @@ def road_log_likelihood(
     vel_mps: np.ndarray | None = None,
     heading_min_speed_mps: float = 2.0,
     heading_tol_deg: float = 90.0,
+    group: np.ndarray | None = None,
 ) -> np.ndarray:
     """log(max(L, floor)) of positions ``x_m, y_m`` (any shape ``[...]``).
 
@@ -76,10 +77,18 @@ def road_log_likelihood(
     offset ``d - w``. This removes the "every car in the opposite lane" mode of two-way
     roads, which the lane geometry alone cannot tell from the truth, and (unlike a flat
     floor) still pulls a hypothesis toward the right lane.
+
+    ``group`` (int, broadcastable to the positions, e.g. the vehicle of each row): labels
+    tight clusters of positions (one vehicle's particles) for the lane map's
+    ``nearest_grouped`` (same answer as ``nearest``, much faster); ignored by a lane map
+    without that method.
     """
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
-    q = lane_map.nearest(x, y, max_dist_m=max_dist_m)
+    if group is not None and hasattr(lane_map, "nearest_grouped"):
+        q = lane_map.nearest_grouped(x, y, group, max_dist_m=max_dist_m)
+    else:
+        q = lane_map.nearest(x, y, max_dist_m=max_dist_m)
     lane = np.asarray(q.lane)
     sigma = cross_lane_sigma(cov_xy_m2, q.heading_deg, min_sigma_m)
     lateral = q.lateral_m

@@ -293,17 +293,23 @@ class FastRbpfBank:
     def pair_log_likelihood(self, pair_filter: np.ndarray, pair_vehicle: np.ndarray, fix: FixInput) -> np.ndarray:
         """Road log-likelihood of every (filter, member) pair and particle, ``[K, P]``.
 
-        One lane-map query for all ``K * P`` corrected positions.
+        One lane-map query for all ``K * P`` corrected positions, grouped by vehicle: all
+        particle positions of one vehicle (over every filter it is in) lie within metres of
+        its fix, so the lane map finds their candidate lanes once per vehicle
+        (``LaneMap.nearest_grouped``, the same answer as ``nearest``).
         """
         cfg = self.config
-        g = np.asarray(fix.bias_to_xy, float)[pair_vehicle]  # [K, 2, S]
-        c = self.bias_m[pair_filter]  # [K, P, S]
-        xy = np.asarray(fix.xy_m, float)[pair_vehicle][:, None, :] - np.einsum("kds,kps->kpd", g, c)
-        cov = np.asarray(fix.cov_xy_m2, float)[pair_vehicle][:, None, :, :]
+        pf = np.asarray(pair_filter, dtype=int).ravel()
+        pv = np.asarray(pair_vehicle, dtype=int).ravel()
+        # pairs in vehicle order: the lane map then sees each vehicle's points as one block
+        o = np.argsort(pv, kind="stable")
+        pf, pv = pf[o], pv[o]
+        xy = np.asarray(fix.xy_m, float)[pv][:, None, :] - self._pair_shift(pf, pv, fix)
+        cov = np.asarray(fix.cov_xy_m2, float)[pv][:, None, :, :]
         vel = None
         if cfg.use_heading and fix.vel_mps is not None:
-            vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pair_vehicle][:, None, :])
-        return road_log_likelihood(
+            vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv][:, None, :])
+        lp = road_log_likelihood(
             self.lane_map,
             xy[..., 0],
             xy[..., 1],
@@ -314,7 +320,35 @@ class FastRbpfBank:
             vel_mps=vel,
             heading_min_speed_mps=cfg.heading_min_speed_mps,
             heading_tol_deg=cfg.heading_tol_deg,
+            group=pv[:, None],
         )
+        out = np.empty_like(lp)
+        out[o] = lp
+        return out
+
+    def _pair_shift(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput) -> np.ndarray:
+        """``G_i @ C_{f,p}`` for pairs ``(f, i)``: ``[K, P, 2]`` (m).
+
+        One batched matmul per filter over its members' stacked ``G`` (padded to the
+        largest member count), ``[F', P, S] @ [F', S, 2 M]``, instead of gathering the
+        ``[K, P, S]`` particles of every pair; the plain gather when padding would waste
+        more than it saves.
+        """
+        g = np.asarray(fix.bias_to_xy, float)[pv]  # [K, 2, S]
+        k, s = len(pf), g.shape[-1]
+        rows, frow = np.unique(pf, return_inverse=True)
+        order = np.argsort(frow, kind="stable")
+        cnt = np.bincount(frow, minlength=len(rows))
+        slot = np.empty(k, dtype=int)
+        slot[order] = np.arange(k) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        m = int(cnt.max()) if k else 0
+        if len(rows) * m > 4 * k:
+            return self.bias_m[pf] @ np.swapaxes(g, 1, 2)
+        gp = np.zeros((len(rows), m, 2, s))
+        gp[frow, slot] = g
+        sh = self.bias_m[rows] @ gp.reshape(len(rows), 2 * m, s).transpose(0, 2, 1)  # [F', P, 2M]
+        sh = sh.reshape(len(rows), self.n_particles, m, 2)
+        return sh[frow, :, slot]  # [K, P, 2]
 
     def update(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray:
         """Weight every filter by its members' likelihoods; returns ESS ``[F]``.

@@ -23,6 +23,7 @@ until they pass (k grows to the number of pieces at worst), so the answer is alw
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -45,6 +46,9 @@ _CHUNK = 4096
 # Columns of the packed per-segment table (one row gathered per candidate).
 _AX, _AY, _DX, _DY, _INV_LEN2 = range(5)
 _SENTINEL_XY = 1.0e150  # "no segment" row: finite (no overflow warnings), never nearest
+_NO_SEG = np.iinfo(np.int64).max
+# nearest_grouped: candidate pieces per group above which its points take the general path
+DEFAULT_MAX_PIECES = 256
 
 
 class UnknownLaneError(IclError, KeyError):
@@ -174,6 +178,13 @@ class LaneMap:
         tab[:n_seg, _INV_LEN2] = np.where(seg_len > 0, 1.0 / np.where(seg_len > 0, seg_len, 1.0) ** 2, 0.0)
         tab[n_seg] = (_SENTINEL_XY, _SENTINEL_XY, 0.0, 0.0, 0.0)
         self._tab = tab
+        # per-segment outputs with a trailing sentinel row ("no lane"), gathered per point
+        self._x_lane = np.r_[self.seg_lane, -1]
+        self._x_s0 = np.r_[self.seg_s0_m, np.nan]
+        self._x_len_pos = np.r_[self._seg_len_pos, np.nan]
+        self._x_heading = np.r_[self.seg_heading_deg, np.nan]
+        self._x_width = np.r_[self.width_m[self.seg_lane], np.nan]
+        self._x_cols = [np.ascontiguousarray(tab[:, c]) for c in (_AX, _AY, _DX, _DY)]
 
         # --- pieces of bounded length for the k-d tree ---
         n_piece = np.maximum(1, np.ceil(seg_len / piece_m)).astype(np.int64)
@@ -262,44 +273,26 @@ class LaneMap:
         ex -= t * dx
         ey -= t * dy
         d2 = ex * ex + ey * ey
-        j = np.argmin(d2, axis=1)
+        # exact ties (e.g. a point beyond the shared end point of two consecutive lanes): the
+        # lowest segment index wins, so that every query path returns the same lane
+        d2min = d2.min(axis=1)
+        j = np.argmin(np.where(d2 == d2min[:, None], seg, _NO_SEG), axis=1)
         rows = np.arange(len(j))
-        return d2[rows, j], seg[rows, j], t[rows, j]
+        return d2min, seg[rows, j], t[rows, j]
 
-    def nearest(self, x_m, y_m, *, max_dist_m: float | None = None) -> LaneQuery:
-        """Exact nearest lane centre line for points of any shape.
-
-        Args:
-            x_m, y_m: arrays (same shape, any shape, or scalars) of SUMO x/y (m).
-            max_dist_m: if given, points farther than this from every lane get lane -1,
-                distance inf and NaN elsewhere (and are cheaper to answer).
-        Returns:
-            :class:`LaneQuery` with arrays of the input shape.
-        """
-        x = np.asarray(x_m, dtype=np.float64)
-        y = np.asarray(y_m, dtype=np.float64)
-        if x.shape != y.shape:
-            x, y = np.broadcast_arrays(x, y)
-        shape = x.shape
-        qx = x.ravel()
-        qy = y.ravel()
+    def _search(self, qx: np.ndarray, qy: np.ndarray, lim: float):
+        """k-d tree search of flat finite points: (best d2 [n], best segment [n], t [n])."""
         n = qx.size
-        ub = np.inf if max_dist_m is None else float(max_dist_m) + self._half_m
-        if max_dist_m is not None and max_dist_m < 0:
-            raise IclError(f"max_dist_m must be >= 0, got {max_dist_m}")
-        finite = np.isfinite(qx) & np.isfinite(qy)
         best_d2 = np.full(n, np.inf)
         best_seg = np.full(n, len(self._tab) - 1)
         best_t = np.zeros(n)
-
+        ub = lim + self._half_m
         # Visit points in spatial order (100 m cells): neighbouring queries then touch the
         # same tree nodes and segment rows, which roughly halves the time for scattered input
         # such as flattened [P, V] particle clouds. Results are written back by index.
-        todo = np.flatnonzero(finite)
-        cell = (np.floor(qx[todo] * 0.01).astype(np.int64) << 32) + np.floor(qy[todo] * 0.01).astype(np.int64)
-        todo = todo[np.argsort(cell, kind="stable")]
+        cell = (np.floor(qx * 0.01).astype(np.int64) << 32) + np.floor(qy * 0.01).astype(np.int64)
+        todo = np.argsort(cell, kind="stable")
         pts = np.column_stack((qx, qy))
-        lim = np.inf if max_dist_m is None else float(max_dist_m)
         # Blocks of _CHUNK points keep the [n, k, 5] candidate temporaries in cache.
         for c0 in range(0, todo.size, _CHUNK):
             sub = todo[c0:c0 + _CHUNK]
@@ -318,33 +311,234 @@ class LaneMap:
                 ok = (rk[:, -1] >= bound) | (k >= self._n_piece)
                 sub = sub[~ok]
                 k = min(4 * k, self._n_piece)
+        return best_d2, best_seg, best_t
 
-        dist = np.sqrt(best_d2)
-        found = finite & (dist <= lim)
-        lane = np.where(found, self.seg_lane[np.minimum(best_seg, len(self.seg_lane) - 1)], -1)
-        dist = np.where(found, dist, np.inf)
+    def _fields(self, qx, qy, d2, seg, t, lim: float):
+        """(lane, distance, lateral, along, heading, width) of flat points from their best
+        squared distance ``d2``, segment ``seg`` (sentinel = none) and foot parameter ``t``."""
+        n_seg = len(self._tab) - 1
+        dist = np.sqrt(d2)
+        found = (dist <= lim) & (seg < n_seg)
+        if not found.all():
+            seg = np.where(found, seg, n_seg)
+            dist = np.where(found, dist, np.inf)
+        ax, ay, dx, dy = (col[seg] for col in self._x_cols)
+        cross = dx * (qy - ay) - dy * (qx - ax)
+        lateral = np.where(cross < 0, -dist, dist)
+        if not found.all():
+            lateral[~found] = np.nan
+        along = self._x_s0[seg] + t * self._x_len_pos[seg]
+        return self._x_lane[seg], dist, lateral, along, self._x_heading[seg], self._x_width[seg]
 
-        lateral = np.full(n, np.nan)
-        along = np.full(n, np.nan)
-        heading = np.full(n, np.nan)
-        width = np.full(n, np.nan)
-        f = np.flatnonzero(found)
-        if f.size:
-            s = best_seg[f]
-            tab = self._tab[s]
-            cross = tab[:, _DX] * (qy[f] - tab[:, _AY]) - tab[:, _DY] * (qx[f] - tab[:, _AX])
-            lateral[f] = np.where(cross < 0, -dist[f], dist[f])
-            along[f] = self.seg_s0_m[s] + best_t[f] * self._seg_len_pos[s]
-            heading[f] = self.seg_heading_deg[s]
-            width[f] = self.width_m[lane[f]]
-        return LaneQuery(
-            lane=lane.reshape(shape),
-            distance_m=dist.reshape(shape),
-            lateral_m=lateral.reshape(shape),
-            along_m=along.reshape(shape),
-            heading_deg=heading.reshape(shape),
-            width_m=width.reshape(shape),
-        )
+    def _result(self, qx, qy, finite, best_d2, best_seg, best_t, lim: float, shape) -> LaneQuery:
+        """LaneQuery of flat points from their best squared distance, segment and foot t."""
+        out = self._fields(qx, qy, best_d2, best_seg, best_t, lim)
+        return LaneQuery(*(a.reshape(shape) for a in out))
+
+    @staticmethod
+    def _flat_points(x_m, y_m):
+        x = np.asarray(x_m, dtype=np.float64)
+        y = np.asarray(y_m, dtype=np.float64)
+        if x.shape != y.shape:
+            x, y = np.broadcast_arrays(x, y)
+        return x.shape, x.ravel(), y.ravel()
+
+    @staticmethod
+    def _limit(max_dist_m) -> float:
+        if max_dist_m is None:
+            return np.inf
+        if not max_dist_m >= 0:
+            raise IclError(f"max_dist_m must be >= 0, got {max_dist_m}")
+        return float(max_dist_m)
+
+    def nearest(self, x_m, y_m, *, max_dist_m: float | None = None) -> LaneQuery:
+        """Exact nearest lane centre line for points of any shape.
+
+        Args:
+            x_m, y_m: arrays (same shape, any shape, or scalars) of SUMO x/y (m).
+            max_dist_m: if given, points farther than this from every lane get lane -1,
+                distance inf and NaN elsewhere (and are cheaper to answer).
+        Returns:
+            :class:`LaneQuery` with arrays of the input shape. Exact ties between lanes
+            (equal distance) go to the lowest segment index (the same answer as
+            :meth:`nearest_grouped`).
+        """
+        shape, qx, qy = self._flat_points(x_m, y_m)
+        lim = self._limit(max_dist_m)
+        finite = np.isfinite(qx) & np.isfinite(qy)
+        n = qx.size
+        best_d2 = np.full(n, np.inf)
+        best_seg = np.full(n, len(self._tab) - 1)
+        best_t = np.zeros(n)
+        todo = np.flatnonzero(finite)
+        if todo.size:
+            best_d2[todo], best_seg[todo], best_t[todo] = self._search(qx[todo], qy[todo], lim)
+        return self._result(qx, qy, finite, best_d2, best_seg, best_t, lim, shape)
+
+    def segments_near(self, x_m, y_m, radius_m) -> tuple[np.ndarray, np.ndarray]:
+        """Segments within ``radius_m[g]`` of each centre ``(x_m[g], y_m[g])``.
+
+        Args:
+            x_m, y_m, radius_m: ``[G]`` (broadcast) centres and radii (m). A non-finite
+                centre or radius has no segments.
+        Returns:
+            ``(cand [G, C], count [G])``: segment indices (rows of ``seg_a_m`` ...) whose
+            exact distance to the centre is <= the radius, ascending within each row,
+            padded with -1 to ``C = max(count)``.
+        """
+        cx, cy, r = (np.ravel(a).astype(np.float64) for a in np.broadcast_arrays(x_m, y_m, radius_m))
+        g = cx.size
+        ok = np.flatnonzero(np.isfinite(cx) & np.isfinite(cy) & np.isfinite(r) & (r >= 0))
+        if ok.size == 0:
+            return np.full((g, 0), -1, dtype=np.int64), np.zeros(g, dtype=np.int64)
+        lists = self._tree.query_ball_point(np.column_stack((cx[ok], cy[ok])), r[ok] + self._half_m, workers=1)
+        lists = [lists] if ok.size == 1 and not isinstance(lists, np.ndarray) else list(lists)
+        counts = np.fromiter((len(li) for li in lists), dtype=np.int64, count=ok.size)
+        flat = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))
+        grp = np.repeat(ok, counts)
+        seg = self._piece_seg[flat]
+        tab = self._tab[seg]
+        ex = cx[grp] - tab[:, _AX]
+        ey = cy[grp] - tab[:, _AY]
+        t = np.clip((ex * tab[:, _DX] + ey * tab[:, _DY]) * tab[:, _INV_LEN2], 0.0, 1.0)
+        d2 = (ex - t * tab[:, _DX]) ** 2 + (ey - t * tab[:, _DY]) ** 2
+        keep = d2 <= r[grp] ** 2
+        key = np.unique(grp[keep] * (len(self._tab) + 1) + seg[keep])
+        grp, seg = key // (len(self._tab) + 1), key % (len(self._tab) + 1)
+        count = np.bincount(grp, minlength=g).astype(np.int64)
+        cand = np.full((g, int(count.max()) if count.size else 0), -1, dtype=np.int64)
+        cand[grp, np.arange(len(seg)) - np.repeat(np.cumsum(count) - count, count)] = seg
+        return cand, count
+
+    def nearest_grouped(
+        self,
+        x_m,
+        y_m,
+        group,
+        *,
+        max_dist_m: float | None = None,
+        max_pieces: int = DEFAULT_MAX_PIECES,
+    ) -> LaneQuery:
+        """:meth:`nearest` (the same answer, to the bit) for points that come in tight clusters.
+
+        ``group`` (int, broadcast to the points' shape) labels clusters, e.g. the particle
+        positions of one vehicle. Per group ``g`` with centre ``c`` (mean of its finite
+        points), radius ``r`` (largest distance of a point from ``c``) and ``d_c`` (exact
+        distance of ``c`` to the nearest segment): a point ``q`` within ``r`` of ``c`` has
+        a segment within ``d_c + r``, so its nearest segment is within ``d_c + 2 r`` of
+        ``c`` (with ``max_dist_m``: only segments within ``max_dist_m + r`` of ``c`` can be
+        matched at all). Those candidates (:meth:`segments_near`) are then scored exactly
+        against every point of the group, without any tree query per point. Groups with
+        more than ``max_pieces`` candidate index pieces (points spread widely, or far from
+        every road) take the general :meth:`nearest` path, so the cost stays bounded.
+        """
+        shape, qx, qy = self._flat_points(x_m, y_m)
+        lim = self._limit(max_dist_m)
+        gid = np.broadcast_to(np.asarray(group), shape).ravel()
+        n = qx.size
+        finite = np.isfinite(qx) & np.isfinite(qy)
+        out = (np.full(n, -1, dtype=np.int64), np.full(n, np.inf), np.full(n, np.nan),
+               np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan))
+        if finite.all():
+            pts = None  # all points, in their own order
+            g = gid
+        else:
+            pts = np.flatnonzero(finite)
+            g = gid[pts]
+        if g.size == 0:
+            return LaneQuery(*(a.reshape(shape) for a in out))
+        if g.size > 1 and not np.all(g[1:] >= g[:-1]):  # group the points (callers may pre-sort)
+            order = np.argsort(g, kind="stable")
+            pts = order if pts is None else pts[order]
+            g = g[order]
+        px, py = (qx, qy) if pts is None else (qx[pts], qy[pts])
+        starts = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1, g.size]
+        size = np.diff(starts)
+        cx = np.add.reduceat(px, starts[:-1]) / size
+        cy = np.add.reduceat(py, starts[:-1]) / size
+        r2 = np.maximum.reduceat((px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2, starts[:-1])
+        r = np.sqrt(r2) * (1 + 1e-9) + 1e-9
+        d_c = np.sqrt(self._search(cx, cy, np.inf)[0])
+        rad = np.minimum(d_c + 2.0 * r, lim + r) * (1 + 1e-9) + 1e-9
+        n_pieces = np.asarray(self._tree.query_ball_point(np.column_stack((cx, cy)), rad + self._half_m,
+                                                          workers=1, return_length=True)).reshape(-1)
+        fast = n_pieces <= int(max_pieces)
+
+        def write(sel, vals):  # sel: slice or index array into the grouped order
+            idx = sel if pts is None else pts[sel]
+            for o, v in zip(out, vals):
+                o[idx] = v
+
+        # general path for the spread-out groups
+        slow = np.flatnonzero(np.repeat(~fast, size))
+        if slow.size:
+            sx, sy = px[slow], py[slow]
+            write(slow, self._fields(sx, sy, *self._search(sx, sy, lim), lim))
+        fg = np.flatnonzero(fast)
+        if fg.size:
+            cand, count = self.segments_near(cx[fg], cy[fg], rad[fg])
+            cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
+            for sel, tab, seg in self._score_blocks(starts, fg, cand, count):
+                sx, sy = px[sel], py[sel]
+                write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
+        return LaneQuery(*(a.reshape(shape) for a in out))
+
+    def _score_blocks(self, starts, fg, cand, count):
+        """Yield ``(points, candidate rows, segments)`` blocks for the exact scoring.
+
+        Blocks of about ``_CHUNK * DEFAULT_K`` point-candidate pairs: a big group alone (a
+        slice of its points, its candidates ``[C, 5]`` broadcast against them), runs of
+        small groups together (candidates padded to the run's widest row, ``[n, C, 5]``
+        gathered per point). Groups without candidates are skipped (no lane in reach).
+        """
+        budget = _CHUNK * DEFAULT_K
+        sizes = starts[fg + 1] - starts[fg]
+        j = 0
+        while j < fg.size:
+            c = int(count[j])
+            if c == 0:
+                j += 1
+                continue
+            if sizes[j] * c >= budget:
+                g = fg[j]
+                segs = cand[j, :c]
+                tab = self._tab[segs]
+                step = max(1, budget // c)
+                for s0 in range(starts[g], starts[g + 1], step):
+                    yield slice(s0, min(s0 + step, starts[g + 1])), tab, segs
+                j += 1
+                continue
+            j1, acc, cmax = j, 0, 0
+            while j1 < fg.size and count[j1] > 0:
+                cm = max(cmax, int(count[j1]))
+                if (acc + sizes[j1]) * cm > budget and j1 > j:
+                    break
+                acc += sizes[j1]
+                cmax = cm
+                j1 += 1
+            sel = np.concatenate([np.arange(starts[fg[b]], starts[fg[b] + 1]) for b in range(j, j1)])
+            segs = cand[np.repeat(np.arange(j, j1), sizes[j:j1]), :cmax]  # [n, C]
+            yield sel, self._tab[segs], segs
+            j = j1
+
+    @staticmethod
+    def _score(qx, qy, tab, seg):
+        """Nearest of candidate rows ``tab`` ([C, 5] shared or [n, C, 5], segments ascending
+        along the last axis) for points [n]: (d2 [n], segment [n], t [n]). The arithmetic
+        of :meth:`_candidates` (bitwise the same distances); the first minimum over
+        ascending segment indices is the lowest-index tie."""
+        ex = qx[:, None] - tab[..., _AX]
+        ey = qy[:, None] - tab[..., _AY]
+        dx = tab[..., _DX]
+        dy = tab[..., _DY]
+        t = (ex * dx + ey * dy) * tab[..., _INV_LEN2]
+        np.clip(t, 0.0, 1.0, out=t)
+        ex -= t * dx
+        ey -= t * dy
+        d2 = ex * ex + ey * ey
+        j = np.argmin(d2, axis=1)
+        rows = np.arange(len(j))
+        return d2[rows, j], (seg[j] if seg.ndim == 1 else seg[rows, j]), t[rows, j]
 
     def lanes_within(self, x_m: float, y_m: float, radius_m: float) -> np.ndarray:
         """Sorted indices [M] of lanes whose centre line comes within ``radius_m`` of (x, y)."""
