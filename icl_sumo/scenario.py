@@ -51,6 +51,8 @@ class SumoConfig:
 
     step_length_s: float = param(0.1, lo=0.01, hi=5.0, doc="SUMO step = GNSS epoch (paper: 0.1 s)")
     warmup_s: float = param(1800.0, lo=0.0, hi=86400.0, doc="SUMO runs alone this long before measuring")
+    warmup_step_length_s: float = param(0.5, lo=0.01, hi=5.0,
+                                        doc="SUMO step during the warm-up (its end state is cached)")
     duration_s: float = param(300.0, lo=0.0, hi=86400.0, doc="measured period after the warm-up")
     time_to_teleport_s: float = param(300.0, lo=-1.0, hi=86400.0, doc="SUMO --time-to-teleport (-1: never)")
     routes: str = param("", doc="route file relative to the scenario folder; empty: generated from [demand]")

@@ -37,6 +37,7 @@ from ..scenario import Scenario, scenario_to_dict
 from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import Frame, SumoSession, sumo_command
+from ..traffic.warmup import ensure_warm_state, warm_state_path
 from .record import CsvStream, atomic_write_csv, atomic_write_json, atomic_write_text
 from .summary import format_overall, summarize_file
 
@@ -98,7 +99,10 @@ class RunInputs:
     net_path: Path
     route_paths: tuple[Path, ...]
     frame: GeoFrame
-    sumo_cmd: tuple[str, ...]
+    sumo_cmd: tuple[str, ...]  # the measured run (from the warm-up state, if any)
+    warmup_cmd: tuple[str, ...] | None  # the warm-up that makes the state
+    state_path: Path | None
+    input_hashes: dict
     seeds: RunSeeds
 
 
@@ -127,15 +131,18 @@ def prepare(scenario: Scenario) -> RunInputs:
     if scenario.stationary.layout != "off":
         routes.append(ensure_stationary_routes(net_path, scenario.stationary, seeds.demand,
                                                stand_s=scenario.sumo.warmup_s + scenario.sumo.duration_s + 10.0))
-    cmd = sumo_command(
-        net_path,
-        routes,
-        step_length_s=scenario.sumo.step_length_s,
-        seed=seeds.sumo,
-        time_to_teleport_s=scenario.sumo.time_to_teleport_s,
-        extra_args=scenario.sumo.extra_args,
-    )
-    return RunInputs(net_path, tuple(routes), frame, tuple(cmd), seeds)
+    hashes = {str(p): file_sha256(p) for p in (net_path, *routes)}
+    common = dict(seed=seeds.sumo, time_to_teleport_s=scenario.sumo.time_to_teleport_s,
+                  extra_args=scenario.sumo.extra_args)
+    warmup_cmd = state = None
+    if scenario.sumo.warmup_s > 0:
+        warmup_cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.warmup_step_length_s,
+                                  save_rng=True, **common)
+        state = warm_state_path(warmup_cmd, scenario.sumo.warmup_s, sorted(hashes.values()))
+    cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.step_length_s,
+                       load_state=state, begin_s=scenario.sumo.warmup_s if state else None, **common)
+    return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
+                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds)
 
 
 def gnss_steps_per_epoch(scenario: Scenario) -> int:
@@ -213,9 +220,12 @@ def run_scenario(
         "scenario": scenario.scenario.name,
         "scenario_folder": scenario.folder,
         "versions": _versions(),
-        "inputs": {str(p): file_sha256(p) for p in (inputs.net_path, *inputs.route_paths)},
+        "inputs": inputs.input_hashes,
         "sumo_command": shlex.join(inputs.sumo_cmd),
-        "sumo_note": "replay the same traffic with this command (the 'sumo' binary of eclipse-sumo)",
+        "sumo_warmup_command": shlex.join(inputs.warmup_cmd) if inputs.warmup_cmd else None,
+        "sumo_note": ("replay the same traffic with the 'sumo' binary of eclipse-sumo: run sumo_warmup_command "
+                      f"until t = {scenario.sumo.warmup_s} s and save the state (--save-state.times) to the "
+                      "--load-state file, then run sumo_command"),
         "component_seeds": {"sumo": inputs.seeds.sumo, "penetration_key": inputs.seeds.penetration_key,
                             "demand": inputs.seeds.demand},
     }
@@ -251,7 +261,6 @@ def _extra_manifest(scenario: Scenario) -> dict:
 def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> dict:
     cfg = scenario.sumo
     dt = cfg.step_length_s
-    n_warm = int(round(cfg.warmup_s / dt))
     n_meas = int(round(cfg.duration_s / dt))
     per_epoch = gnss_steps_per_epoch(scenario)
     every = max(1, int(round(scenario.output.record_every_s / dt))) if scenario.output.record_every_s > 0 else 1
@@ -269,16 +278,14 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
                                  frame=inputs.frame)
     rows = 0
     timers = {"sumo_s": 0.0, "gnss_s": 0.0, "estimation_s": 0.0, "record_s": 0.0}
+    if inputs.warmup_cmd is not None:
+        bar = Progress(cfg.warmup_s, progress, "warm-up")
+        ensure_warm_state(inputs.warmup_cmd, cfg.warmup_s, sorted(inputs.input_hashes.values()),
+                          progress=lambda dt_s, n: bar.update(dt_s, vehicles=n))
+        bar.close()
     with SumoSession(inputs.sumo_cmd, penetration=scenario.traffic.penetration,
                      penetration_key=inputs.seeds.penetration_key) as sumo, \
             CsvStream(out / "vehicles.csv", columns) as table:
-        bar = Progress(cfg.warmup_s, progress and n_warm > 0, "warm-up")
-        chunk = max(1, int(round(10.0 / dt)))
-        for k in range(n_warm):
-            sumo.advance()
-            if (k + 1) % chunk == 0 or k + 1 == n_warm:
-                bar.update(dt * ((k % chunk) + 1), vehicles=sumo.vehicles_pending())
-        bar.close()
         bar = Progress(cfg.duration_s, progress, "run")
         peak = 0
         t_wall = time.perf_counter()

@@ -51,8 +51,15 @@ def sumo_command(
     time_to_teleport_s: float,
     additional_paths: Sequence[Path] = (),
     extra_args: Sequence[str] = (),
+    load_state: Path | None = None,
+    begin_s: float | None = None,
+    save_rng: bool = False,
 ) -> list[str]:
-    """The SUMO command line of a run (also replayable with the ``sumo`` binary)."""
+    """The SUMO command line of a run (also replayable with the ``sumo`` binary).
+
+    ``load_state``/``begin_s`` start from a saved state (the cached warm-up);
+    ``save_rng`` includes SUMO's random number generators in states saved by the run.
+    """
     cmd = [
         "sumo",
         "--net-file", str(net_path),
@@ -67,6 +74,12 @@ def sumo_command(
     ]
     if additional_paths:
         cmd += ["--additional-files", ",".join(str(p) for p in additional_paths)]
+    if load_state is not None:
+        cmd += ["--load-state", str(load_state)]
+    if begin_s is not None:
+        cmd += ["--begin", repr(float(begin_s))]
+    if save_rng:
+        cmd += ["--save-state.rng", "true"]
     cmd += [str(a) for a in extra_args]
     return cmd
 
@@ -96,7 +109,25 @@ class SumoSession:
             raise IclError(f"SUMO did not start: {str(exc).strip().splitlines()[-1] if str(exc).strip() else exc} "
                            f"(command: {shlex.join(self.command)})") from exc
         self._open = True
+        self._adopt_present()
         return self
+
+    def _adopt_present(self) -> None:
+        """Decide and subscribe the vehicles already on the network (after a loaded state)."""
+        present = self._libsumo.vehicle.getIDList()
+        if present:
+            self._add(present)
+
+    def _add(self, vehicle_ids) -> None:
+        mask = is_connected(self.penetration_key, vehicle_ids, self.penetration)
+        for vid, conn in zip(vehicle_ids, mask):
+            if conn:
+                self._libsumo.vehicle.subscribe(vid, _VARS)
+                self._connected.add(vid)
+
+    def save_state(self, path: Path) -> None:
+        """Write SUMO's state (vehicles, signals, RNGs if the command asked) to ``path``."""
+        self._libsumo.simulation.saveState(str(path))
 
     def __exit__(self, *exc_info) -> None:
         if self._open:
@@ -119,11 +150,7 @@ class SumoSession:
         ls.simulationStep()
         departed = ls.simulation.getDepartedIDList()
         if departed:
-            mask = is_connected(self.penetration_key, departed, self.penetration)
-            for vid, conn in zip(departed, mask):
-                if conn:
-                    ls.vehicle.subscribe(vid, _VARS)
-                    self._connected.add(vid)
+            self._add(departed)
         for vid in ls.simulation.getArrivedIDList():
             self._connected.discard(vid)
         self.teleports += int(ls.simulation.getStartingTeleportNumber())
