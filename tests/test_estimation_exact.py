@@ -24,7 +24,8 @@ import pytest
 from icl_sumo.estimation.config import EstimationConfig
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
 from icl_sumo.estimation.rbpf_exact import ExactRbpf
-from test_estimation_synth import grid_lane_map, make_scenario, receiver_fixes, road_lanes  # noqa: F401
+from icl_sumo.estimation.synthetic import make_scenario, receiver_fixes, road_lanes
+from test_estimation_synth import grid_lane_map  # noqa: F401
 
 
 def _run_both(lane_map, use_residual: bool, n_epochs: int = 120, seed: int = 7):

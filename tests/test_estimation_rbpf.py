@@ -16,7 +16,8 @@ from icl_sumo.estimation.rbpf import (
     fix_input_from_receiver,
     systematic_resample,
 )
-from test_estimation_synth import grid_lane_map, make_scenario, receiver_fixes, road_lanes  # noqa: F401
+from icl_sumo.estimation.synthetic import make_scenario, receiver_fixes, road_lanes
+from test_estimation_synth import grid_lane_map  # noqa: F401
 
 N_EPOCHS = 300  # 30 s at 10 Hz
 

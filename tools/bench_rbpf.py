@@ -2,18 +2,21 @@
 
 1. Exact (EKF per particle and vehicle) vs fast (steady-state projection) on the same
    synthetic input: time per step and the ratio, and how close their estimates are.
-2. The fast filter under a rush-hour-like decentralized load: F filters x M members x P
-   particles per step in one bank (default 150 x 31 x 200), with the time spent in the
-   lane-map query shown separately.
+2. The fast filter under decentralized loads, one bank step: the rush-hour-like load
+   (F filters x M members x P particles, default 150 x 31 x 200) and a realistic 10%
+   penetration load (F filters of 1..4 members). Each with the road likelihood through
+   ``LaneMap.nearest_grouped`` (per vehicle, the default) and through plain
+   ``LaneMap.nearest`` (the previous path) on copies of the same bank, their ratio, and a
+   check that both give the same weights; and the lane-map queries alone.
 
 Usage::
 
     python tools/bench_rbpf.py [--particles 200] [--vehicles 10] [--steps 40]
-                               [--filters 150] [--members 30] [--repeat 5]
+                               [--filters 150] [--members 30] [--repeat 5] [--skip-exact]
 
-Synthetic input: the netgenerate grid and GNSS generator of tests/test_estimation_synth.py
-(satellites on straight lines at ~20,200 km, pseudo-ranges = range + clock + common bias
-+ noise, fixes from each vehicle's own EKF).
+Synthetic input: :mod:`icl_sumo.estimation.synthetic` (a netgenerate grid, satellites on
+straight lines at ~20,200 km, pseudo-ranges = range + clock + common bias + noise, fixes
+from each vehicle's own EKF).
 """
 
 from __future__ import annotations
@@ -27,15 +30,14 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))  # run from a checkout without installing the package
 
 from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
 from icl_sumo.estimation.groups import decentralized_groups  # noqa: E402
 from icl_sumo.estimation.rbpf import FastRbpfBank, FixInput, fix_input_from_receiver  # noqa: E402
 from icl_sumo.estimation.rbpf_exact import ExactRbpf  # noqa: E402
+from icl_sumo.estimation.synthetic import build_grid_net, make_scenario, receiver_fixes, road_lanes  # noqa: E402
 from icl_sumo.network.lanes import LaneMap  # noqa: E402
-from test_estimation_synth import build_grid_net, make_scenario, receiver_fixes, road_lanes  # noqa: E402
 
 
 def bench_exact_vs_fast(lane_map, n_particles: int, n_vehicles: int, n_steps: int) -> None:
@@ -77,38 +79,73 @@ def bench_exact_vs_fast(lane_map, n_particles: int, n_vehicles: int, n_steps: in
     print(f"    error vs truth (second half): raw {raw:.2f} m, fast {err(fast_xy):.2f} m, exact {err(exact_xy):.2f} m")
 
 
-def bench_rush_hour(lane_map, n_particles: int, n_filters: int, n_members: int, repeat: int) -> None:
-    """F filters, each over its host + (n_members) nearest others, one bank step."""
+class _PlainNearest:
+    """A lane map with only ``nearest`` (the road likelihood then takes the ungrouped path)."""
+
+    def __init__(self, lane_map) -> None:
+        self._lm = lane_map
+
+    def nearest(self, *args, **kw):
+        return self._lm.nearest(*args, **kw)
+
+
+def _time_bank(bank, host, member, fi, repeat):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        bank.step(0.1, host, member, fi)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, max_members: int, repeat: int,
+                        ragged: bool) -> None:
+    """F filters, each over its host + its nearest others (all ``max_members``, or 0..max_members)."""
+    import copy
+
     rng = np.random.default_rng(0)
-    # vehicles on lanes of the grid with realistic fixes: take real EKF fixes of a
-    # scenario for the geometry (G, covariance, residual terms) and tile them
+    # vehicles on lanes of the grid with real EKF fixes (G, covariance, residual terms)
     ew, ns = road_lanes(lane_map, "ew"), road_lanes(lane_map, "ns")
     lanes = rng.choice(np.r_[ew, ns], size=n_filters)
     sc = make_scenario(lane_map, lanes, n_epochs=20, seed=5, shift_xy_m=(3.0, -2.0))
     fixes = receiver_fixes(sc)
     fi = fix_input_from_receiver(fixes[-1], sc.prn, pr_m=sc.pr_m[-1], sat_ecef_m=sc.sat_ecef_m[-1], frame=sc.frame, sigma_m=sc.sigma_m)
-    # neighbourhoods: the nearest n_members others (range large enough to fill them)
-    host, member = decentralized_groups(fi.xy_m, 1e6, n_members)
+    # neighbourhoods: the nearest others (range large enough to fill them)
+    host, member = decentralized_groups(fi.xy_m, 1e6, max_members)
+    if ragged:  # host + 0..max_members of its nearest others
+        keep_n = rng.integers(0, max_members + 1, n_filters)
+        rank = np.arange(len(host)) - np.searchsorted(host, host)
+        sel = rank <= keep_n[host]
+        host, member = host[sel], member[sel]
     cfg = EstimationConfig(n_particles=n_particles)
     bank = FastRbpfBank(cfg, lane_map, np.random.default_rng(2))
     bank.set_satellites(fi.prn)
     bank.set_filters(list(range(n_filters)))
-    bank.step(0.0, host, member, fi)  # warm-up (first update conditions the fresh filters)
-    times, t_lane = [], []
+    for _ in range(5):  # warm-up (the first update conditions the fresh filters)
+        bank.step(0.1, host, member, fi)
+    old = copy.deepcopy(bank)
+    old.lane_map = _PlainNearest(lane_map)
+    t_new = _time_bank(bank, host, member, fi, repeat)
+    t_old = _time_bank(old, host, member, fi, repeat)
+    same = np.array_equal(bank.log_w, old.log_w) and np.array_equal(bank.bias_m, old.bias_m)
+    xy = np.asarray(fi.xy_m)[member][:, None, :] - np.einsum("kds,kps->kpd", fi.bias_to_xy[member], bank.bias_m[host])
+    grp = member[:, None]
+    tq_old, tq_new = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        bank.step(0.1, host, member, fi)
-        times.append(time.perf_counter() - t0)
-        xy = np.asarray(fi.xy_m)[member][:, None, :] - np.einsum("kds,kps->kpd", fi.bias_to_xy[member], bank.bias_m[host])
-        t1 = time.perf_counter()
         lane_map.nearest(xy[..., 0], xy[..., 1], max_dist_m=cfg.match_max_dist_m)
-        t_lane.append(time.perf_counter() - t1)
+        t1 = time.perf_counter()
+        lane_map.nearest_grouped(xy[..., 0], xy[..., 1], grp, max_dist_m=cfg.match_max_dist_m)
+        tq_old.append(t1 - t0)
+        tq_new.append(time.perf_counter() - t1)
     k = len(host)
-    t, tl = np.median(times), np.median(t_lane)
-    print(f"[2] rush hour, decentralized: {n_filters} filters x {k / n_filters:.0f} members x P={n_particles} "
+    tqo, tqn = np.median(tq_old), np.median(tq_new)
+    print(f"[2] {label}: {n_filters} filters x {k / n_filters:.1f} members (mean) x P={n_particles} "
           f"= {k * n_particles:,} corrected positions per step, S={len(sc.prn)}")
-    print(f"    fast bank step: {t * 1e3:.0f} ms (of which lane-map query {tl * 1e3:.0f} ms); "
-          f"{t * 10:.1f} s of CPU per simulated second at 10 Hz")
+    print(f"    bank step: nearest {t_old * 1e3:.0f} ms -> grouped {t_new * 1e3:.0f} ms, ratio {t_old / t_new:.1f}x "
+          f"(same weights after {repeat} steps: {same}); {t_new * 10:.2f} s of CPU per simulated second at 10 Hz")
+    print(f"    lane-map query alone: nearest {tqo * 1e3:.0f} ms -> nearest_grouped {tqn * 1e3:.0f} ms, "
+          f"ratio {tqo / tqn:.1f}x")
 
 
 def main() -> None:
@@ -119,11 +156,16 @@ def main() -> None:
     ap.add_argument("--filters", type=int, default=150)
     ap.add_argument("--members", type=int, default=30)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--skip-exact", action="store_true", help="skip [1] (exact vs fast)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         lane_map = LaneMap.from_net(build_grid_net(Path(tmp)))
-    bench_exact_vs_fast(lane_map, args.particles, args.vehicles, args.steps)
-    bench_rush_hour(lane_map, args.particles, args.filters, args.members, args.repeat)
+    if not args.skip_exact:
+        bench_exact_vs_fast(lane_map, args.particles, args.vehicles, args.steps)
+    bench_decentralized(lane_map, "rush hour, decentralized", args.particles, args.filters, args.members, args.repeat,
+                        ragged=False)
+    bench_decentralized(lane_map, "10% penetration, decentralized", args.particles, args.filters, 3, args.repeat,
+                        ragged=True)
 
 
 if __name__ == "__main__":

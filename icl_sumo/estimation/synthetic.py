@@ -1,0 +1,156 @@
+"""Synthetic GNSS scenarios on a real (netgenerate) grid, for tests and benchmarks.
+
+A 4 x 4 grid of 200 m blocks placed at Ann Arbor (``GeoFrame.ann_arbor()``), satellites on
+straight lines at about 20,200 km altitude around the sky, vehicles driving along lane
+centre lines, pseudo-ranges = geometric range + receiver clock + common bias + white
+noise, and each vehicle's own EKF fix from :class:`ReceiverBank`. Used by the
+``tests/test_estimation_*`` files and ``tools/bench_rbpf.py``; not by the run loop.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..gnss.receiver import ReceiverBank, ReceiverConfig
+from ..network.geo import GeoFrame
+from ..network.lanes import LaneMap
+
+__all__ = ["GRID_LENGTH_M", "GRID_NUMBER", "Scenario", "bias_for_shift", "build_grid_net", "make_scenario",
+           "receiver_fixes", "road_lanes", "satellites"]
+
+GRID_NUMBER = 4
+GRID_LENGTH_M = 200.0
+
+
+def build_grid_net(folder: Path, number: int = GRID_NUMBER, length_m: float = GRID_LENGTH_M) -> Path:
+    """A netgenerate grid (``number`` x ``number`` junctions, ``length_m`` blocks)."""
+    import sumo
+
+    out = Path(folder) / f"grid{number}x{int(length_m)}.net.xml"
+    if not out.is_file():
+        exe = os.path.join(sumo.SUMO_HOME, "bin", "netgenerate")
+        subprocess.run(
+            [exe, "--grid", "--grid.number", str(number), "--grid.length", str(length_m), "-o", str(out)],
+            check=True,
+            capture_output=True,
+        )
+    return out
+
+
+def satellites(frame: GeoFrame, n_sats: int = 8, seed: int = 7, centre_xy=(300.0, 300.0)):
+    """Satellite ECEF start points ``[S, 3]`` and velocities ``[S, 3]`` (m/s), straight lines.
+
+    Azimuths spread around the sky, elevations 15..80 deg, slant range such that the
+    altitude is about 20,200 km; velocity 3.9 km/s perpendicular to the line of sight.
+    """
+    rng = np.random.default_rng(seed)
+    lon, lat = frame.xy_to_lonlat(*centre_xy)
+    az = np.radians(np.sort((np.arange(n_sats) * 360.0 / n_sats + rng.uniform(0, 30, n_sats)) % 360))
+    el = np.radians(rng.uniform(15.0, 80.0, n_sats))
+    el[0] = np.radians(80.0)
+    re, alt = 6_371_000.0, 20_200_000.0
+    # slant range to a point at altitude alt seen at elevation el
+    rng_m = -re * np.sin(el) + np.sqrt((re * np.sin(el)) ** 2 + alt**2 + 2 * re * alt)
+    los = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
+    pos = frame.enu_to_ecef(los * rng_m[:, None], float(lon), float(lat))
+    rot = frame.enu_rotation(float(lon), float(lat))
+    los_ecef = los @ rot
+    perp = np.cross(los_ecef, rng.standard_normal((n_sats, 3)))
+    perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+    return pos, 3900.0 * perp
+
+
+def bias_for_shift(frame: GeoFrame, sat_ecef_m, shift_xy_m, *, extra_sigma_m: float = 1.0, seed: int = 0, centre_xy=(300.0, 300.0)):
+    """A common pseudo-range bias ``[S]`` that moves a fix near ``centre_xy`` by ``shift_xy_m``.
+
+    ``c = H_xy @ shift + clock-like constant + N(0, extra_sigma^2)`` with ``H_xy`` the
+    range Jacobian (``-u . dr/dx, -u . dr/dy``): the WLS map sends ``H @ d`` to ``d``.
+    """
+    rng = np.random.default_rng(seed)
+    r = frame.xy_to_ecef(*centre_xy)
+    basis = frame.xy_basis_ecef(*centre_xy)  # [3, 2]
+    d = np.asarray(sat_ecef_m, float) - r
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    hxy = -u @ basis  # [S, 2]
+    s = len(d)
+    return hxy @ np.asarray(shift_xy_m, float) + 3.0 + extra_sigma_m * rng.standard_normal(s)
+
+
+def road_lanes(lane_map: LaneMap, direction: str) -> np.ndarray:
+    """Non-internal straight lanes, ``direction`` 'ew' (heading 90/270) or 'ns' (0/180)."""
+    first = np.r_[0, np.flatnonzero(np.diff(lane_map.seg_lane)) + 1]
+    head = lane_map.seg_heading_deg[first]
+    lanes = lane_map.seg_lane[first]
+    ok = ~lane_map.internal[lanes] & (lane_map.length_m[lanes] > 150.0)
+    ew = (np.abs(head - 90) < 1) | (np.abs(head - 270) < 1)
+    ns = (np.abs(head) < 1) | (np.abs(head - 180) < 1) | (np.abs(head - 360) < 1)
+    return np.sort(lanes[ok & (ew if direction == "ew" else ns)])
+
+
+@dataclass
+class Scenario:
+    """Truth and measurements: ``T`` epochs, ``V`` vehicles, ``S`` satellites."""
+
+    frame: GeoFrame
+    t_s: np.ndarray  # [T]
+    ids: list  # [V]
+    prn: np.ndarray  # [S]
+    truth_xy_m: np.ndarray  # [T, V, 2]
+    sat_ecef_m: np.ndarray  # [T, S, 3]
+    pr_m: np.ndarray  # [T, V, S]
+    sigma_m: np.ndarray  # [V, S]
+    bias_m: np.ndarray  # [S] the common error
+
+
+def make_scenario(
+    lane_map: LaneMap,
+    lanes: np.ndarray,
+    *,
+    speeds_mps=None,
+    n_epochs: int = 200,
+    dt_s: float = 0.1,
+    bias_m=None,
+    shift_xy_m=(4.0, -3.0),
+    noise_sigma_m: float = 1.0,
+    n_sats: int = 8,
+    seed: int = 1,
+) -> Scenario:
+    """Vehicles on ``lanes`` (one each, lane index into ``lane_map``) driving along them."""
+    rng = np.random.default_rng(seed)
+    frame = GeoFrame.ann_arbor()
+    v = len(lanes)
+    speeds = np.full(v, 5.0) if speeds_mps is None else np.asarray(speeds_mps, float)
+    first = np.r_[0, np.flatnonzero(np.diff(lane_map.seg_lane)) + 1]
+    seg = first[np.searchsorted(lane_map.seg_lane[first], lanes)]
+    a, b = lane_map.seg_a_m[seg], lane_map.seg_b_m[seg]
+    length = np.linalg.norm(b - a, axis=1)
+    u = (b - a) / length[:, None]
+    travel = speeds * dt_s * (n_epochs - 1)
+    s0 = rng.uniform(5.0, np.maximum(length - travel - 5.0, 6.0))
+    t = np.arange(n_epochs) * dt_s
+    s = s0[None, :] + speeds[None, :] * t[:, None]
+    truth = a[None] + s[..., None] * u[None]
+    sat0, vel = satellites(frame, n_sats, seed=seed + 100)
+    sat = sat0[None] + t[:, None, None] * vel[None]
+    if bias_m is None:  # a raw error of 5 m
+        bias = bias_for_shift(frame, sat0, shift_xy_m, extra_sigma_m=1.0, seed=seed)
+    else:
+        bias = np.asarray(bias_m, float)
+    ecef = frame.xy_to_ecef(truth[..., 0], truth[..., 1])  # [T, V, 3]
+    rho = np.linalg.norm(sat[:, None, :, :] - ecef[:, :, None, :], axis=-1)
+    clock = rng.uniform(-3e4, 3e4, v)[None, :] + rng.normal(0, 2.0, v)[None, :] * t[:, None]
+    sigma = np.full((v, n_sats), noise_sigma_m)
+    pr = rho + clock[..., None] + bias[None, None, :] + noise_sigma_m * rng.standard_normal(rho.shape)
+    ids = [f"veh{i}" for i in range(v)]
+    return Scenario(frame, t, ids, np.arange(1, n_sats + 1) * 3, truth, sat, pr, sigma, bias)
+
+
+def receiver_fixes(sc: Scenario, cfg: ReceiverConfig | None = None) -> list:
+    """Each epoch's :class:`ReceiverFix` of all vehicles (their own EKFs)."""
+    bank = ReceiverBank(sc.frame, cfg)
+    return [bank.step(float(sc.t_s[k]), sc.ids, sc.pr_m[k], sc.sat_ecef_m[k], sigma_m=sc.sigma_m) for k in range(len(sc.t_s))]
