@@ -134,3 +134,29 @@ def test_runner_errors(grid_lane_map, town):
     run = MechanismRunner(EstimationConfig(), grid_lane_map, np.random.default_rng(0))
     with pytest.raises(IclError, match="bias_to_xy"):
         run.step(0.0, sc.ids, fixes[0], sc.prn[:-1])
+
+
+def test_runner_exact_kind_matches_fast_accuracy(grid_lane_map, town):
+    """filter_kind = 'exact' (an ExactRbpf per filter) gives the fast kind's accuracy."""
+    sc, fixes = town
+    n = 80
+    errs = {}
+    for kind in ("fast", "exact"):
+        cfg = EstimationConfig(n_particles=48, filter_kind=kind)
+        run, out = _run(grid_lane_map, sc, fixes, cfg, seed=5, n=n, drop=(30, 45))
+        errs[kind] = {m: _errors(sc, out, m, last=30) for m in ("raw", "centralized", "decentralized")}
+        last = out[-1][1].by_mechanism
+        for m in ("centralized", "decentralized"):
+            est = last[m]
+            assert np.all(np.isfinite(est.x_m)) and np.all((est.ess >= 1) & (est.ess <= 48 + 1e-9))
+            assert est.bias_m.shape == (len(sc.ids), len(sc.prn)) and np.all(est.n_members >= 1)
+        if kind == "exact":
+            assert set(run._exact["decentralized"]) == set(sc.ids)  # one ExactRbpf per vehicle
+    print(errs)
+    raw = errs["fast"]["raw"]
+    for m in ("centralized", "decentralized"):
+        assert errs["exact"][m] < 0.6 * raw and errs["fast"][m] < 0.6 * raw
+        assert abs(errs["exact"][m] - errs["fast"][m]) < 0.5
+    run = MechanismRunner(EstimationConfig(filter_kind="exact"), grid_lane_map, np.random.default_rng(0), frame=sc.frame)
+    with pytest.raises(IclError, match="pr_m"):
+        run.step(0.0, sc.ids, fixes[0], sc.prn)

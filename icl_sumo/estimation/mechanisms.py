@@ -25,13 +25,19 @@ estimate (:class:`MechanismEstimate`).
   the vehicle does.
 
 All filters of one mechanism are one :class:`~icl_sumo.estimation.rbpf.FastRbpfBank`,
-updated with one array computation per step. With ``update_every = n`` the filters are
+updated with one array computation per step. With ``filter_kind = "exact"`` every filter is
+instead an :class:`~icl_sumo.estimation.rbpf_exact.ExactRbpf` (an EKF per particle and
+member, fed the members' pseudo-ranges; a Python loop over the filters: for small
+scenarios and for checking the fast filter). The same keys, merge/split rule and outputs;
+a split's copy gets its own generator (spawned from the mechanism's), and so does every new
+filter. The exact kind needs ``pr_m``, ``sat_ecef_m`` and ``frame``. With ``update_every = n`` the filters are
 updated every n-th epoch only; in between, each vehicle's estimate is its current fix
 corrected by its filter's last common-error estimate.
 """
 
 from __future__ import annotations
 
+import copy
 from collections import Counter
 from dataclasses import dataclass
 from typing import Hashable, Sequence
@@ -42,6 +48,7 @@ from ..errors import ConfigError, IclError
 from .config import EstimationConfig
 from .groups import centralized_components, component_pairs, decentralized_groups
 from .rbpf import FastRbpfBank, FixInput, fix_input_from_receiver
+from .rbpf_exact import ExactRbpf
 
 
 @dataclass(frozen=True)
@@ -117,16 +124,19 @@ class MechanismRunner:
     config: :class:`EstimationConfig`.
     lane_map: :class:`icl_sumo.network.lanes.LaneMap` of the network.
     rng: generator of the estimators; each mechanism gets its own child (``rng.spawn``).
-    frame: :class:`GeoFrame` (needed for the residual likelihood only).
+    frame: :class:`GeoFrame` (needed for the residual likelihood, and by the exact filters).
+    receiver: :class:`~icl_sumo.gnss.receiver.ReceiverConfig` of the exact filters' EKFs
+        (default ``ReceiverConfig()``; unused by the fast kind).
     """
 
-    def __init__(self, config: EstimationConfig, lane_map, rng: np.random.Generator, frame=None) -> None:
-        if config.filter_kind != "fast":
+    def __init__(self, config: EstimationConfig, lane_map, rng: np.random.Generator, frame=None, receiver=None) -> None:
+        if config.filter_kind == "exact" and frame is None:
             raise ConfigError(
-                "estimation.filter_kind = 'exact' is only for tests and tools/bench_rbpf.py; "
-                "fix: use filter_kind = 'fast' in runs"
+                "estimation.filter_kind = 'exact' needs the GeoFrame of the network; "
+                "fix: pass frame= to MechanismRunner (or use filter_kind = 'fast')"
             )
         self.config = config
+        self.receiver = receiver
         self.lane_map = lane_map
         self.frame = frame
         r_cen, r_dec = rng.spawn(2)
@@ -134,6 +144,9 @@ class MechanismRunner:
             "centralized": FastRbpfBank(config, lane_map, r_cen),
             "decentralized": FastRbpfBank(config, lane_map, r_dec),
         }
+        # exact kind: mechanism -> filter key -> ExactRbpf; new filters' generators from these
+        self._exact: dict = {m: {} for m in self.banks}
+        self._exact_rng = {"centralized": r_cen, "decentralized": r_dec}
         self._owner: dict = {}  # vehicle id -> centralized filter key
         self._next_key = 0
         self._epoch = 0
@@ -195,7 +208,9 @@ class MechanismRunner:
         for mech in ("centralized", "decentralized"):
             if mech not in cfg.mechanisms:
                 continue
-            if update:
+            if update and cfg.filter_kind == "exact":
+                out[mech] = self._update_exact(mech, float(t_s), ids, good, xy, fi, links, pr_m, sat_ecef_m, sigma_m, valid)
+            elif update:
                 out[mech] = self._update(mech, dt, ids, good, xy, fi, links)
             else:
                 out[mech] = self._hold(mech, ids, fi)
@@ -203,7 +218,9 @@ class MechanismRunner:
 
     # ------------------------------------------------------------------------------------
     def _groups(self, mech: str, ids: list, good: np.ndarray, xy: np.ndarray, links):
-        """(keys[F], parents[F] rows or -1, pair_filter[K], pair_vehicle[K], filter_of[V])."""
+        """(keys[F], parent_keys[F] (None = fresh), pair_filter[K], pair_vehicle[K], filter_of[V]).
+
+        Pairs are sorted by filter; a decentralized filter's first pair is its host."""
         cfg = self.config
         bank = self.banks[mech]
         v = len(ids)
@@ -211,11 +228,10 @@ class MechanismRunner:
         if mech == "centralized":
             labels = centralized_components(xg, cfg.range_m)
             keys, parent_keys, self._next_key = assign_component_keys(labels, ids, self._owner, self._next_key)
-            parents = [bank._index.get(pk, -1) if pk is not None else -1 for pk in parent_keys]
             pf, pv = component_pairs(labels)
             self._owner = {ids[i]: keys[labels[i]] for i in range(v) if labels[i] >= 0}
             filter_of = labels
-            return keys, parents, pf, pv, filter_of
+            return keys, parent_keys, pf, pv, filter_of
         # decentralized: one filter per vehicle with a fix, keyed by its id
         hosts = np.flatnonzero(good)
         row = np.full(v, -1, dtype=int)
@@ -229,12 +245,13 @@ class MechanismRunner:
             h = np.r_[hosts, h[ok]]
             m = np.r_[hosts, m[ok]]
         keys = [ids[i] for i in hosts]
-        parents = [bank._index.get(k, -1) for k in keys]
-        return keys, parents, row[h], m, row
+        order = np.argsort(row[h], kind="stable")  # by filter, the host's own pair first
+        return keys, list(keys), row[h][order], m[order], row
 
     def _update(self, mech: str, dt: float, ids: list, good, xy, fi: FixInput, links) -> MechanismEstimate:
         bank = self.banks[mech]
-        keys, parents, pf, pv, filter_of = self._groups(mech, ids, good, xy, links)
+        keys, parent_keys, pf, pv, filter_of = self._groups(mech, ids, good, xy, links)
+        parents = [bank._index.get(pk, -1) if pk is not None else -1 for pk in parent_keys]
         bank.set_satellites(fi.prn)
         bank.set_filters(keys, parents)
         res = bank.step(dt, pf, pv, fi)
@@ -255,6 +272,49 @@ class MechanismRunner:
             ess[has] = res.ess[rows]
             bias[has] = res.bias_m[rows]
             nm[has] = n_members[rows]
+        return MechanismEstimate(x, y, ess, bias, nm)
+
+    def _update_exact(self, mech, t_s, ids, good, xy, fi: FixInput, links, pr_m, sat_ecef_m, sigma_m, valid):
+        """The exact kind: one :class:`ExactRbpf` per filter key, stepped one by one."""
+        if pr_m is None or sat_ecef_m is None:
+            raise IclError("MechanismRunner: filter_kind = 'exact' needs pr_m and sat_ecef_m in every step; "
+                           "fix: pass the pseudo-ranges and satellite positions (or use filter_kind = 'fast')")
+        cfg = self.config
+        keys, parent_keys, pf, pv, filter_of = self._groups(mech, ids, good, xy, links)
+        prev = self._exact[mech]
+        rng = self._exact_rng[mech]
+        filters: dict = {}
+        for k, pk in zip(keys, parent_keys):  # all copies before any filter steps
+            if pk is not None and pk == k and k in prev:
+                filters[k] = prev[k]
+            elif pk is not None and pk in prev:
+                filters[k] = copy.deepcopy(prev[pk])  # a split: the parent's particles and EKFs
+                filters[k].rng = rng.spawn(1)[0]
+            else:
+                filters[k] = ExactRbpf(cfg, self.lane_map, self.frame, rng.spawn(1)[0], self.receiver)
+        self._exact[mech] = filters
+
+        v, s = len(ids), len(fi.prn)
+        pr = np.asarray(pr_m, float).reshape(v, s)
+        sig = np.broadcast_to(np.asarray(1.0 if sigma_m is None else sigma_m, float), (v, s))
+        ok = None if valid is None else np.broadcast_to(np.asarray(valid, bool), (v, s))
+        x = np.full(v, np.nan)
+        y = np.full(v, np.nan)
+        ess = np.full(v, np.nan)
+        bias = np.full((v, s), np.nan)
+        nm = np.zeros(v, int)
+        last = {}
+        starts = np.r_[0, np.flatnonzero(np.diff(pf)) + 1, len(pf)] if len(pf) else np.zeros(1, int)
+        for a, b in zip(starts[:-1], starts[1:]):
+            j, mem = int(pf[a]), pv[a:b]
+            st = filters[keys[j]].step(t_s, [ids[i] for i in mem], fi.prn, pr[mem], sat_ecef_m, sig[mem],
+                                       None if ok is None else ok[mem])
+            last[keys[j]] = (fi.prn, st.bias_m, st.ess, len(mem))
+            own = filter_of[mem] == j  # members whose own filter this is (decentralized: the host)
+            vo = mem[own]
+            x[vo], y[vo] = st.xy_m[own, 0], st.xy_m[own, 1]
+            ess[vo], bias[vo], nm[vo] = st.ess, st.bias_m, len(mem)
+        self._last_bias[mech] = last
         return MechanismEstimate(x, y, ess, bias, nm)
 
     def _hold(self, mech: str, ids: list, fi: FixInput) -> MechanismEstimate:
