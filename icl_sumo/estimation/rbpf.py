@@ -397,7 +397,7 @@ class FastRbpfBank:
         w = np.exp(self.log_w)
         mean = np.einsum("fp,fps->fs", w, self.bias_m)
         d = self.bias_m - mean[:, None, :]
-        cov = np.einsum("fp,fps,fpt->fst", w, d, d)
+        cov = np.swapaxes(d * w[:, :, None], 1, 2) @ d  # batched matmul (3-operand einsum is ~6x slower)
         return mean, cov
 
     def resample_if_needed(self) -> np.ndarray:
