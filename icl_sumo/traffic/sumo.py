@@ -22,6 +22,7 @@ from .penetration import is_connected
 from traci import constants as tc
 
 _VARS = (tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ANGLE, tc.VAR_LANE_ID)
+_INVALID = tc.INVALID_DOUBLE_VALUE / 2  # positions below this are SUMO's "no value" marker
 
 
 @dataclass(frozen=True)
@@ -140,9 +141,9 @@ class SumoSession:
     def time_s(self) -> float:
         return float(self._libsumo.simulation.getTime())
 
-    def vehicles_pending(self) -> int:
-        """Vehicles on the network plus those still to depart."""
-        return int(self._libsumo.simulation.getMinExpectedNumber())
+    def vehicles_on_network(self) -> int:
+        """Vehicles on the network now (connected or not)."""
+        return int(self._libsumo.vehicle.getIDCount())
 
     def advance(self) -> None:
         """One SUMO step; subscribe newly departed connected vehicles."""
@@ -159,7 +160,8 @@ class SumoSession:
         """Truth of the connected vehicles now on the network (sorted by id)."""
         ls = self._libsumo
         results = ls.vehicle.getAllSubscriptionResults()
-        ids = sorted(v for v in results if results[v])
+        # a teleporting vehicle is off the network: SUMO reports INVALID_DOUBLE_VALUE for it
+        ids = sorted(v for v, r in results.items() if r and r[tc.VAR_POSITION][0] > _INVALID)
         n = len(ids)
         x = np.empty(n)
         y = np.empty(n)

@@ -61,7 +61,7 @@ def ensure_warm_state(
         for k in range(n):
             sumo.advance()
             if progress and ((k + 1) % chunk == 0 or k + 1 == n):
-                progress(step * ((k % chunk) + 1), sumo.vehicles_pending())
+                progress(step * ((k % chunk) + 1), sumo.vehicles_on_network())
         sumo.save_state(tmp)
     os.replace(tmp, path)
     return path
