@@ -304,3 +304,19 @@ def test_segments_near_matches_brute_force(plymouth_net):
         assert np.all(np.diff(got) > 0) and np.all(cand[g, count[g]:] == -1)
         want = np.flatnonzero(dist[g] <= r[g])
         np.testing.assert_array_equal(got, want)
+
+
+def test_cached_lane_map_equals_the_one_read_from_the_net(annarbor_net, tmp_path):
+    from icl_sumo.network.lanes import LaneMap
+
+    direct = LaneMap.from_net(annarbor_net)
+    first = LaneMap.from_net_cached(annarbor_net, cache_root=tmp_path)  # reads and stores
+    again = LaneMap.from_net_cached(annarbor_net, cache_root=tmp_path)  # loads the arrays
+    assert len(list((tmp_path / "lanemaps").glob("*.npz"))) == 1
+    for lm in (first, again):
+        assert np.array_equal(lm.lane_ids, direct.lane_ids)
+        assert np.array_equal(lm.seg_a_m, direct.seg_a_m) and np.array_equal(lm.seg_b_m, direct.seg_b_m)
+        assert np.array_equal(lm.seg_s0_m, direct.seg_s0_m) and np.array_equal(lm.internal, direct.internal)
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(0, 10000, 500), rng.uniform(0, 10000, 500)
+    assert np.array_equal(again.nearest(x, y).distance_m, direct.nearest(x, y).distance_m)

@@ -273,7 +273,7 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
     receivers = gnss.receiver_bank()
     runner = None
     if coop:
-        lane_map = LaneMap.from_net(inputs.net_path)
+        lane_map = LaneMap.from_net_cached(inputs.net_path)
         runner = MechanismRunner(scenario.estimation, lane_map, np.random.default_rng(inputs.seeds.estimation),
                                  frame=inputs.frame)
     rows = 0

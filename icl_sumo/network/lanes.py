@@ -24,6 +24,7 @@ until they pass (k grows to the number of pieces at worst), so the answer is alw
 from __future__ import annotations
 
 import itertools
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -218,31 +219,41 @@ class LaneMap:
         have been read with ``withInternal=True``). Crossings, walking areas and other
         special edges are only kept if they allow ``vclass``.
         """
-        import sumolib  # deferred: no side effects / heavy imports at module import
-
-        if isinstance(net, (str, Path)):
-            path = Path(net)
-            if not path.is_file():
-                raise DataError(f"SUMO network not found: {path} (build it with "
-                                f"icl_sumo.network.build.ensure_network or pass an existing .net.xml)")
-            net = sumolib.net.readNet(str(path), withInternal=include_internal)
-        ids, widths, lengths, shapes, internal = [], [], [], [], []
-        for edge in net.getEdges():
-            func = edge.getFunction()
-            if func == "internal" and not include_internal:
-                continue
-            for lane in edge.getLanes():
-                if vclass is not None and not lane.allows(vclass):
-                    continue
-                ids.append(lane.getID())
-                widths.append(lane.getWidth())
-                lengths.append(lane.getLength())
-                shapes.append(np.asarray(lane.getShape(), dtype=np.float64))
-                internal.append(func == "internal")
-        if not ids:
-            raise IclError(f"no lanes in the network allow vclass {vclass!r} "
-                           f"(use a SUMO vehicle class such as 'passenger')")
+        ids, widths, lengths, shapes, internal = _read_lanes(net, vclass, include_internal)
         return cls(ids, widths, lengths, shapes, internal=internal, piece_m=piece_m, k=k)
+
+    @classmethod
+    def from_net_cached(cls, net_path: "str | Path", *, vclass: str = "passenger",
+                        include_internal: bool = True, cache_root: "Path | None" = None) -> "LaneMap":
+        """:meth:`from_net`, with the lane shapes kept in the cache as ``.npz``.
+
+        Reading a city network with sumolib takes seconds; the arrays load in
+        milliseconds. The key is the net file's SHA-256 plus the options.
+        """
+        import hashlib
+
+        from ..settings import cache_dir
+
+        path = Path(net_path)
+        if not path.is_file():
+            raise DataError(f"SUMO network not found: {path} (build it with 'network build')")
+        h = hashlib.sha256(path.read_bytes())
+        h.update(f"|{vclass}|{include_internal}|v1".encode())
+        folder = (cache_root or cache_dir()) / "lanemaps"
+        file = folder / f"{h.hexdigest()[:20]}.npz"
+        if file.is_file():
+            z = np.load(file, allow_pickle=False)
+            shapes = np.split(z["points"], z["offsets"][1:-1])
+            return cls(list(z["ids"]), z["widths"], z["lengths"], shapes, internal=z["internal"])
+        ids, widths, lengths, shapes, internal = _read_lanes(path, vclass, include_internal)
+        lm = cls(ids, widths, lengths, shapes, internal=internal)
+        offsets = np.r_[0, np.cumsum([len(sh) for sh in shapes])]
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f"{file.stem}.{os.getpid()}.tmp.npz"
+        np.savez(tmp, ids=np.asarray(lm.lane_ids, dtype=str), widths=lm.width_m, lengths=lm.length_m,
+                 points=np.concatenate([np.asarray(sh, float)[:, :2] for sh in shapes]), offsets=offsets, internal=np.asarray(lm.internal, bool))
+        os.replace(tmp, file)
+        return lm
 
     # ------------------------------------------------------------------ queries
     @property
@@ -558,3 +569,32 @@ class LaneMap:
     def __repr__(self) -> str:
         return (f"LaneMap({self.n_lanes} lanes, {len(self.seg_lane)} segments, "
                 f"{self._n_piece} index pieces of <= {self.piece_m:g} m)")
+
+
+def _read_lanes(net, vclass, include_internal):
+    """(ids, widths, lengths, shapes, internal) of the net's lanes that allow ``vclass``."""
+    import sumolib  # deferred: no side effects / heavy imports at module import
+
+    if isinstance(net, (str, Path)):
+        path = Path(net)
+        if not path.is_file():
+            raise DataError(f"SUMO network not found: {path} (build it with "
+                            f"icl_sumo.network.build.ensure_network or pass an existing .net.xml)")
+        net = sumolib.net.readNet(str(path), withInternal=include_internal)
+    ids, widths, lengths, shapes, internal = [], [], [], [], []
+    for edge in net.getEdges():
+        func = edge.getFunction()
+        if func == "internal" and not include_internal:
+            continue
+        for lane in edge.getLanes():
+            if vclass is not None and not lane.allows(vclass):
+                continue
+            ids.append(lane.getID())
+            widths.append(lane.getWidth())
+            lengths.append(lane.getLength())
+            shapes.append(np.asarray(lane.getShape(), dtype=np.float64))
+            internal.append(func == "internal")
+    if not ids:
+        raise IclError(f"no lanes in the network allow vclass {vclass!r} "
+                       f"(use a SUMO vehicle class such as 'passenger')")
+    return ids, widths, lengths, shapes, internal
