@@ -42,6 +42,8 @@ def test_run_writes_complete_outputs(tmp_path, isolated_cache):
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["vehicle_id"]) == {"ALL", "st000", "st001", "st002", "st003"}
     assert (out / "config.toml").read_text().count("[gnss]") == 1
+    for png in ("error_cdf.png", "error_time.png", "error_scatter.png"):
+        assert (out / png).stat().st_size > 10_000
 
 
 def test_same_seed_identical_files_different_seed_differs(tmp_path, isolated_cache):

@@ -37,6 +37,10 @@ class EstimationConfig:
         doc="random-walk sigma of the common errors [m/sqrt(s)]: C += w*sqrt(dt) (larger than the physical "
         "drift on purpose: it keeps particle diversity so the filter recovers from a bad start)",
     )
+    bias_tau_s: float = param(
+        0.0, lo=0.0, hi=1e7,
+        doc="0: random walk (the paper); > 0: the prediction also pulls C back to 0 with this time constant [s]",
+    )
     resample_ess_fraction: float = param(
         0.5, lo=0.0, hi=1.0, doc="resample (systematic) when ESS < this fraction of n_particles"
     )

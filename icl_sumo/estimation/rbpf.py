@@ -147,6 +147,18 @@ def systematic_resample(log_w: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.clip(idx, 0, p - 1)
 
 
+def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generator) -> np.ndarray:
+    """The common-error prediction shared by the fast and the exact filter, ``[..., S]``."""
+    dt = max(float(dt_s), 0.0)
+    out = bias_m
+    if config.bias_tau_s > 0.0 and out.size:
+        out = out * np.exp(-dt / config.bias_tau_s)
+    sig = config.random_walk_sigma_mps * np.sqrt(dt)
+    if sig > 0.0 and out.size:
+        out = out + sig * rng.standard_normal(out.shape)
+    return out
+
+
 def condition_prior(bias_m: np.ndarray, prior_sigma_m: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Turn prior draws into draws from prior x residual likelihood (a Gaussian).
 
@@ -285,10 +297,13 @@ class FastRbpfBank:
 
     # -- filter steps ---------------------------------------------------------------------
     def predict(self, dt_s: float) -> None:
-        """Random walk ``C <- C + sigma_rw * sqrt(dt) * N(0, 1)`` (one draw ``[F, P, S]``)."""
-        sig = self.config.random_walk_sigma_mps * np.sqrt(max(float(dt_s), 0.0))
-        if sig > 0.0 and self.bias_m.size:
-            self.bias_m = self.bias_m + sig * self.rng.standard_normal(self.bias_m.shape)
+        """``C <- a C + sigma_rw * sqrt(dt) * N(0, 1)`` (one draw ``[F, P, S]``).
+
+        ``a = 1`` (random walk, the paper's model) unless ``bias_tau_s > 0``, then
+        ``a = exp(-dt / tau)``: directions the roads do not constrain relax back to the
+        prior mean instead of drifting without bound.
+        """
+        self.bias_m = predict_bias(self.bias_m, dt_s, self.config, self.rng)
 
     def pair_log_likelihood(self, pair_filter: np.ndarray, pair_vehicle: np.ndarray, fix: FixInput) -> np.ndarray:
         """Road log-likelihood of every (filter, member) pair and particle, ``[K, P]``.

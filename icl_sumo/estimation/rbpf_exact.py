@@ -39,6 +39,7 @@ from .rbpf import (
     condition_prior,
     effective_sample_size,
     fix_input_from_receiver,
+    predict_bias,
     normalise_log_weights,
     systematic_resample,
 )
@@ -152,9 +153,7 @@ class ExactRbpf:
         self._t_s = float(t_s)
 
         # predict the common errors
-        sig_rw = cfg.random_walk_sigma_mps * np.sqrt(max(dt, 0.0))
-        if sig_rw > 0.0 and self.bias_m.size:
-            self.bias_m = self.bias_m + sig_rw * self.rng.standard_normal((1, p, s))[0]
+        self.bias_m = predict_bias(self.bias_m, dt, cfg, self.rng)
 
         if first and cfg.use_residual and v:
             # start from prior x residual likelihood of the first epoch (as the fast filter)

@@ -246,7 +246,7 @@ def run_scenario(
         raise
     manifest["wall_s"] = round(time.perf_counter() - wall0, 3)
     manifest.update(stats)
-    _finish(out, scenario, log)
+    _finish(out, scenario, log, inputs.frame)
     atomic_write_json(out / "manifest.json", manifest)
     if manifest["status"] == "interrupted":
         raise KeyboardInterrupt
@@ -363,7 +363,7 @@ def _truth_block(frame: Frame, geo: GeoFrame) -> dict:
     }
 
 
-def _finish(out: Path, scenario: Scenario, log: Callable[[str], None]) -> None:
+def _finish(out: Path, scenario: Scenario, log: Callable[[str], None], frame: GeoFrame) -> None:
     """Summary (and figures) from whatever vehicles.csv holds."""
     vehicles = out / "vehicles.csv"
     if not vehicles.exists():
@@ -375,4 +375,4 @@ def _finish(out: Path, scenario: Scenario, log: Callable[[str], None]) -> None:
     if scenario.output.figures and not summary.empty:
         from ..report.plots import run_figures
 
-        run_figures(out)
+        run_figures(out, frame)

@@ -2,8 +2,9 @@
 
 - ``error_cdf.png``: CDF of the horizontal error per mechanism (all vehicles, all steps);
 - ``error_time.png``: horizontal error over time for a few vehicles, raw and corrected;
-- ``error_scatter.png``: error scatter (network x vs y, which are east/north rotated by
-  the UTM meridian convergence, ~1.9 deg in Ann Arbor) of one vehicle per mechanism.
+- ``error_scatter.png``: error scatter, north vs east, of one vehicle per mechanism
+  (network x/y errors rotated into the local east/north frame by the GeoFrame: the UTM
+  grid is turned ~1.9 deg from true north in Ann Arbor).
 
 Every figure built from an OSM-derived network carries the OSM attribution.
 """
@@ -93,21 +94,27 @@ def plot_error_time(table: pd.DataFrame, png: Path, n_vehicles: int = 3, title: 
     return png
 
 
-def plot_error_scatter(table: pd.DataFrame, png: Path, title: str = "") -> Path:
+def plot_error_scatter(table: pd.DataFrame, png: Path, frame=None, title: str = "") -> Path:
+    """Error scatter of the vehicle with the most rows; east/north if a GeoFrame is given."""
     plt = _pyplot()
     mechs = [m for m in _mechanisms(table.columns) if f"{m}_x_m" in table.columns]
     vids = _longest_vehicles(table, 1)
     fig, ax = plt.subplots(figsize=(5.2, 5.2), dpi=120)
+    axis = ("east", "north") if frame is not None else ("network x (~east)", "network y (~north)")
     if vids:
         g = table[table["vehicle_id"] == vids[0]]
+        inv = np.linalg.inv(frame.en_to_xy_jacobian(g["x_m"].to_numpy(), g["y_m"].to_numpy())) if frame else None
         for m in mechs:
-            ax.scatter(g[f"{m}_x_m"] - g["x_m"], g[f"{m}_y_m"] - g["y_m"], s=3, alpha=0.5, label=m)
+            d = np.stack([g[f"{m}_x_m"] - g["x_m"], g[f"{m}_y_m"] - g["y_m"]], axis=-1)
+            if inv is not None:
+                d = np.einsum("nij,nj->ni", inv, d)
+            ax.scatter(d[:, 0], d[:, 1], s=3, alpha=0.5, label=m)
         ax.set_title(title or f"Error scatter, vehicle {vids[0]}", fontsize=10)
     ax.axhline(0, color="0.5", lw=0.5)
     ax.axvline(0, color="0.5", lw=0.5)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("error in network x (~east) [m]")
-    ax.set_ylabel("error in network y (~north) [m]")
+    ax.set_xlabel(f"error {axis[0]} [m]")
+    ax.set_ylabel(f"error {axis[1]} [m]")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", markerscale=3)
     fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
@@ -117,8 +124,11 @@ def plot_error_scatter(table: pd.DataFrame, png: Path, title: str = "") -> Path:
     return png
 
 
-def run_figures(run_dir: Path) -> list[Path]:
-    """All figures of a run folder; returns the files written (none without error columns)."""
+def run_figures(run_dir: Path, frame=None) -> list[Path]:
+    """All figures of a run folder; returns the files written (none without error columns).
+
+    ``frame``: the network's GeoFrame, for east/north errors in the scatter.
+    """
     run_dir = Path(run_dir)
     table = _read(run_dir / "vehicles.csv")
     if table.empty or not _mechanisms(table.columns):
@@ -126,7 +136,7 @@ def run_figures(run_dir: Path) -> list[Path]:
     return [
         plot_error_cdf(table, run_dir / "error_cdf.png"),
         plot_error_time(table, run_dir / "error_time.png"),
-        plot_error_scatter(table, run_dir / "error_scatter.png"),
+        plot_error_scatter(table, run_dir / "error_scatter.png", frame),
     ]
 
 
