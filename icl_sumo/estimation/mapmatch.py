@@ -49,6 +49,17 @@ def cross_lane_sigma(cov_xy_m2, heading_deg, min_sigma_m: float = 0.0) -> np.nda
     return np.sqrt(np.maximum(var, min_sigma_m * min_sigma_m))
 
 
+def road_settings(cfg) -> dict:
+    """Keyword arguments of :func:`road_log_likelihood` from an ``EstimationConfig``."""
+    return dict(
+        floor=cfg.likelihood_floor,
+        max_dist_m=cfg.match_max_dist_m,
+        min_sigma_m=cfg.min_cross_sigma_m,
+        heading_min_speed_mps=cfg.heading_min_speed_mps,
+        heading_tol_deg=cfg.heading_tol_deg,
+    )
+
+
 def road_log_likelihood(
     lane_map,
     x_m: np.ndarray,

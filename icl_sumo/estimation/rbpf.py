@@ -47,7 +47,7 @@ from scipy.special import logsumexp
 
 from ..errors import IclError
 from .config import EstimationConfig
-from .mapmatch import road_log_likelihood
+from .mapmatch import road_log_likelihood, road_settings
 
 
 # ---------------------------------------------------------------------------------------
@@ -329,13 +329,9 @@ class FastRbpfBank:
             xy[..., 0],
             xy[..., 1],
             cov,
-            floor=cfg.likelihood_floor,
-            max_dist_m=cfg.match_max_dist_m,
-            min_sigma_m=cfg.min_cross_sigma_m,
             vel_mps=vel,
-            heading_min_speed_mps=cfg.heading_min_speed_mps,
-            heading_tol_deg=cfg.heading_tol_deg,
             group=pv[:, None],
+            **road_settings(cfg),
         )
         out = np.empty_like(lp)
         out[o] = lp

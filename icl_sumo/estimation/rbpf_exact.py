@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import IclError
 from ..gnss.receiver import IVX, IVY, IX, IY, ReceiverConfig, kf_init_from_fix, kf_predict, kf_update, wls_fix
 from .config import EstimationConfig
-from .mapmatch import road_log_likelihood
+from .mapmatch import road_log_likelihood, road_settings
 from .rbpf import (
     align_columns,
     condition_prior,
@@ -204,12 +204,8 @@ class ExactRbpf:
                 mean[:, :, IX],
                 mean[:, :, IY],
                 cxy,
-                floor=cfg.likelihood_floor,
-                max_dist_m=cfg.match_max_dist_m,
-                min_sigma_m=cfg.min_cross_sigma_m,
                 vel_mps=vel,
-                heading_min_speed_mps=cfg.heading_min_speed_mps,
-                heading_tol_deg=cfg.heading_tol_deg,
+                **road_settings(cfg),
             ).sum(axis=1)
         self.log_w = normalise_log_weights(self.log_w + ll)
         ess = float(effective_sample_size(self.log_w))

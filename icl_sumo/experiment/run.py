@@ -38,6 +38,7 @@ from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import Frame, SumoSession, sumo_command
 from ..traffic.warmup import ensure_warm_state, warm_state_path
+from ..settings import file_sha256
 from .record import CsvStream, atomic_write_csv, atomic_write_json, atomic_write_text
 from .summary import format_overall, summarize_file
 
@@ -104,14 +105,6 @@ class RunInputs:
     state_path: Path | None
     input_hashes: dict
     seeds: RunSeeds
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def prepare(scenario: Scenario) -> RunInputs:

@@ -28,7 +28,7 @@ import tomllib
 from pathlib import Path
 
 from ..errors import DataError, IclError
-from ..settings import PROJECT_ROOT, cache_dir, data_dir
+from ..settings import PROJECT_ROOT, cache_dir, data_dir, file_sha256
 
 NETWORK_TOML = "network.toml"
 OSM_ATTRIBUTION = "(c) OpenStreetMap contributors"
@@ -113,19 +113,12 @@ def network_files(name: str, *, osm_path: Path | None = None) -> tuple[Path, Pat
     return osm, cfg, folder / NETWORK_TOML
 
 
-def _file_digest(path: Path) -> bytes:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.digest()
-
-
 def network_key(name: str, *, osm_path: Path | None = None) -> str:
     """Cache key (16 hex digits) of network ``name``: OSM bytes, config bytes, SUMO version."""
     osm, cfg, toml_path = network_files(name, osm_path=osm_path)
     h = hashlib.sha256()
-    for part in (_file_digest(osm), _file_digest(cfg), _file_digest(toml_path), sumo_version().encode()):
+    for part in (file_sha256(osm).encode(), file_sha256(cfg).encode(), file_sha256(toml_path).encode(),
+                 sumo_version().encode()):
         h.update(part)
     return h.hexdigest()[:16]
 

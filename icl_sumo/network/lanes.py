@@ -275,15 +275,7 @@ class LaneMap:
         Returns (best squared distance [n], best segment index [n], t of foot [n])."""
         seg = self._piece_seg[idx]
         tab = self._tab[seg]  # [n, k, 5] one gather
-        ex = qx[:, None] - tab[..., _AX]
-        ey = qy[:, None] - tab[..., _AY]
-        dx = tab[..., _DX]
-        dy = tab[..., _DY]
-        t = (ex * dx + ey * dy) * tab[..., _INV_LEN2]
-        np.clip(t, 0.0, 1.0, out=t)
-        ex -= t * dx
-        ey -= t * dy
-        d2 = ex * ex + ey * ey
+        d2, t = _foot_d2(qx, qy, tab)
         # exact ties (e.g. a point beyond the shared end point of two consecutive lanes): the
         # lowest segment index wins, so that every query path returns the same lane
         d2min = d2.min(axis=1)
@@ -538,15 +530,7 @@ class LaneMap:
         along the last axis) for points [n]: (d2 [n], segment [n], t [n]). The arithmetic
         of :meth:`_candidates` (bitwise the same distances); the first minimum over
         ascending segment indices is the lowest-index tie."""
-        ex = qx[:, None] - tab[..., _AX]
-        ey = qy[:, None] - tab[..., _AY]
-        dx = tab[..., _DX]
-        dy = tab[..., _DY]
-        t = (ex * dx + ey * dy) * tab[..., _INV_LEN2]
-        np.clip(t, 0.0, 1.0, out=t)
-        ex -= t * dx
-        ey -= t * dy
-        d2 = ex * ex + ey * ey
+        d2, t = _foot_d2(qx, qy, tab)
         j = np.argmin(d2, axis=1)
         rows = np.arange(len(j))
         return d2[rows, j], (seg[j] if seg.ndim == 1 else seg[rows, j]), t[rows, j]
@@ -569,6 +553,20 @@ class LaneMap:
     def __repr__(self) -> str:
         return (f"LaneMap({self.n_lanes} lanes, {len(self.seg_lane)} segments, "
                 f"{self._n_piece} index pieces of <= {self.piece_m:g} m)")
+
+
+def _foot_d2(qx: np.ndarray, qy: np.ndarray, tab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared distance of points [n] to candidate segments ``tab`` ([C, 5] or [n, C, 5]) and
+    the foot parameter t in [0, 1], both [n, C]: the one distance formula of every query."""
+    ex = qx[:, None] - tab[..., _AX]
+    ey = qy[:, None] - tab[..., _AY]
+    dx = tab[..., _DX]
+    dy = tab[..., _DY]
+    t = (ex * dx + ey * dy) * tab[..., _INV_LEN2]
+    np.clip(t, 0.0, 1.0, out=t)
+    ex -= t * dx
+    ey -= t * dy
+    return ex * ex + ey * ey, t
 
 
 def _read_lanes(net, vclass, include_internal):
