@@ -156,7 +156,9 @@ def test_runner_exact_kind_matches_fast_accuracy(grid_lane_map, town):
     raw = errs["fast"]["raw"]
     for m in ("centralized", "decentralized"):
         assert errs["exact"][m] < 0.6 * raw and errs["fast"][m] < 0.6 * raw
-        assert abs(errs["exact"][m] - errs["fast"][m]) < 0.5
+        # same size, not the same value: the exact filter also weighs every EKF innovation
+        # (the information the fast filter's optional residual likelihood adds; off by default)
+        assert abs(errs["exact"][m] - errs["fast"][m]) < 0.75
     run = MechanismRunner(EstimationConfig(filter_kind="exact"), grid_lane_map, np.random.default_rng(0), frame=sc.frame)
     with pytest.raises(IclError, match="pr_m"):
         run.step(0.0, sc.ids, fixes[0], sc.prn)

@@ -37,8 +37,11 @@ class EstimationConfig:
         doc="random-walk sigma of the common errors [m/sqrt(s)]: C += w*sqrt(dt) (larger than the physical "
         "drift on purpose: it keeps particle diversity so the filter recovers from a bad start)",
     )
+    # 60 s: a vehicle whose roads constrain only some directions (one road, a queue at a
+    # light) forgets, in the others, back to its own fix instead of drifting with the random
+    # walk (rush hour 100 s: decentralized 37.1 % vs 25.6 % reduction with / without).
     bias_tau_s: float = param(
-        0.0, lo=0.0, hi=1e7,
+        60.0, lo=0.0, hi=1e7,
         doc="0: random walk (the paper); > 0: the prediction also pulls C back to 0 with this time constant [s]",
     )
     resample_ess_fraction: float = param(
@@ -48,8 +51,13 @@ class EstimationConfig:
         1e-3, lo=1e-300, hi=1.0, doc="floor of each vehicle's road likelihood (one off-map car cannot zero all)"
     )
     use_road: bool = param(True, doc="apply the road (lane) likelihood; off = innovation likelihood only")
+    # Off by default: the pseudo-range residual sharpens the posterior of the bias
+    # components outside the geometry's span faster than 200 particles can follow; the
+    # weights collapse (ESS 2-11 of 200) and the cloud's mean then wanders in the directions
+    # no road constrains (tools/study_diversity.py; rush hour 100 s: centralized 46.7 % vs
+    # 34.5 %, decentralized 37.1 % vs 24.3 % RMSE reduction without / with it).
     use_residual: bool = param(
-        True, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
+        False, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
     )
     match_max_dist_m: float = param(
         50.0, lo=1.0, hi=1000.0, doc="no lane within this distance -> the floored road likelihood"
