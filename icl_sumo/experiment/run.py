@@ -285,6 +285,10 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
         for k in range(n_meas):
             t0 = time.perf_counter()
             frame = sumo.step()
+            if frame.jumped is not None and frame.jumped.any():
+                # a SUMO teleport moves a vehicle by up to kilometres at once: it leaves this
+                # epoch, so its receiver and filters start afresh where it reappears
+                frame = frame.select(~frame.jumped)
             t1 = time.perf_counter()
             timers["sumo_s"] += t1 - t0
             peak = max(peak, frame.n_vehicles)

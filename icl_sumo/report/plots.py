@@ -46,17 +46,21 @@ def _read(vehicles_csv: Path) -> pd.DataFrame:
 def plot_error_cdf(table: pd.DataFrame, png: Path, title: str = "") -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    right = 0.0
     for m in _mechanisms(table.columns):
         e = np.sort(table[f"{m}_err_m"].dropna().to_numpy())
         if e.size == 0:
             continue
-        ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{m} (RMSE {np.sqrt(np.mean(e**2)):.2f} m)")
+        ax.plot(e, np.arange(1, e.size + 1) / e.size,
+                label=f"{m} (RMSE {np.sqrt(np.mean(e**2)):.2f} m, p95 {np.percentile(e, 95):.2f} m)")
+        right = max(right, float(np.percentile(e, 99.5)))
+    if right > 0:
+        ax.set_xlim(0, 1.15 * right)  # the last half percent would squeeze the curves
     ax.set_xlabel("horizontal error [m]")
     ax.set_ylabel("cumulative share of vehicle-epochs")
     ax.set_ylim(0, 1)
-    ax.set_xlim(left=0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="lower right", fontsize=8)
     ax.set_title(title or "Horizontal error CDF per mechanism")
     fig.text(0.99, 0.01, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
     fig.tight_layout()

@@ -37,10 +37,18 @@ class Frame:
     heading_deg: np.ndarray  # 0 = north, clockwise (SUMO angle)
     lane_id: np.ndarray  # str
     n_vehicles: int  # all vehicles on the network, connected or not
+    jumped: np.ndarray | None = None  # bool [V]: started or ended a SUMO teleport this step
 
     @property
     def n_connected(self) -> int:
         return int(self.vehicle_id.size)
+
+    def select(self, mask: np.ndarray) -> "Frame":
+        """The frame of the vehicles where ``mask[V]`` is true."""
+        m = np.asarray(mask, bool)
+        return Frame(self.t_s, self.vehicle_id[m], self.x_m[m], self.y_m[m], self.speed_mps[m],
+                     self.heading_deg[m], self.lane_id[m], self.n_vehicles,
+                     None if self.jumped is None else self.jumped[m])
 
 
 def sumo_command(
@@ -99,6 +107,7 @@ class SumoSession:
         self._connected: set[str] = set()
         self._open = False
         self.teleports = 0
+        self._jumped: set[str] = set()
 
     def __enter__(self) -> "SumoSession":
         import libsumo  # imported on use: one simulation per process
@@ -154,7 +163,9 @@ class SumoSession:
             self._add(departed)
         for vid in ls.simulation.getArrivedIDList():
             self._connected.discard(vid)
-        self.teleports += int(ls.simulation.getStartingTeleportNumber())
+        starting = ls.simulation.getStartingTeleportIDList()
+        self.teleports += len(starting)
+        self._jumped = set(starting) | set(ls.simulation.getEndingTeleportIDList())
 
     def frame(self) -> Frame:
         """Truth of the connected vehicles now on the network (sorted by id)."""
@@ -183,6 +194,7 @@ class SumoSession:
             heading_deg=angle,
             lane_id=np.asarray(lanes, dtype=object),
             n_vehicles=int(ls.vehicle.getIDCount()),
+            jumped=np.asarray([v in self._jumped for v in ids], dtype=bool),
         )
 
     def step(self) -> Frame:
