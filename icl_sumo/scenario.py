@@ -12,6 +12,7 @@ word is taken as a string).
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import math
 import tomllib
 import types
@@ -139,6 +140,9 @@ def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
             raise ConfigError(f"{key} = {value!r} is out of range: expected {allowed}")
         return value
     if typ is str:
+        if isinstance(value, (datetime.datetime, datetime.date, datetime.time)):
+            # TOML reads 2015-10-07T11:30:00Z as a date-time: keep it as ISO text
+            value = value.isoformat().replace("+00:00", "Z")
         if not isinstance(value, str):
             raise ConfigError(f"{key} = {value!r} is not allowed: expected a string")
         if meta.get("choices") and value not in meta["choices"]:

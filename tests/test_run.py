@@ -66,7 +66,8 @@ def test_zero_noise_run_reproduces_truth(tmp_path, isolated_cache):
         (["--penetration", "1.5"], "traffic.penetration = 1.5 is out of range"),
         (["--duration", "-5"], "sumo.duration_s = -5.0 is out of range"),
         (["--set", "network.name=atlantis"], "atlantis"),
-        (["--set", "gnss.start_utc=2030-01-01T00:00:00Z"], "gnss.start_utc"),
+        (["--set", "gnss.start_utc=2030-01-01T00:00:00Z"], "has no valid orbits for 2030-01-01T00:00:00Z"),
+        (["--set", "gnss.ephemeris_file=gnss/missing.22n"], "ICL_SUMO_DATA"),
         (["--set", "gnss.epoch_rate_hz=3"], "gnss.epoch_rate_hz = 3"),
     ],
 )

@@ -29,7 +29,9 @@ import tomli_w
 
 from ..errors import ConfigError, IclError
 from ..estimation.mechanisms import MechanismRunner
+from ..gnss.ephemeris import Ephemeris
 from ..gnss.simulator import GnssSimulator, raw_fixes
+from ..gnss.time import utc_to_gps_s
 from ..network.lanes import LaneMap
 from ..network.build import ensure_network
 from ..network.geo import GeoFrame
@@ -38,7 +40,7 @@ from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import Frame, SumoSession, sumo_command
 from ..traffic.warmup import ensure_warm_state, warm_state_path
-from ..settings import file_sha256
+from ..settings import data_file, file_sha256
 from .record import CsvStream, atomic_write_csv, atomic_write_json, atomic_write_text
 from .summary import format_overall, summarize_file
 
@@ -105,6 +107,7 @@ class RunInputs:
     state_path: Path | None
     input_hashes: dict
     seeds: RunSeeds
+    ephemeris: Ephemeris  # loaded and checked to cover the run's GNSS time
 
 
 def prepare(scenario: Scenario) -> RunInputs:
@@ -134,8 +137,12 @@ def prepare(scenario: Scenario) -> RunInputs:
         state = warm_state_path(warmup_cmd, scenario.sumo.warmup_s, sorted(hashes.values()))
     cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.step_length_s,
                        load_state=state, begin_s=scenario.sumo.warmup_s if state else None, **common)
+    ephemeris = Ephemeris.from_rinex(data_file(scenario.gnss.ephemeris_file))
+    t0 = utc_to_gps_s(scenario.gnss.start_utc)
+    ephemeris.select(t0)  # a DataError now, before any output, if the file does not cover it
+    ephemeris.select(t0 + scenario.sumo.duration_s)
     return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
-                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds)
+                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris)
 
 
 def gnss_steps_per_epoch(scenario: Scenario) -> int:
@@ -262,7 +269,8 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
     columns = list(TRUTH_COLUMNS) + GNSS_COLUMNS + mechanism_columns("raw")
     for mech in coop:
         columns += mechanism_columns(mech)
-    gnss = GnssSimulator(scenario.gnss, inputs.frame, inputs.seeds.gnss, ref_xy_m=network_centre_xy(inputs.net_path))
+    gnss = GnssSimulator(scenario.gnss, inputs.frame, inputs.seeds.gnss, ref_xy_m=network_centre_xy(inputs.net_path),
+                         ephemeris=inputs.ephemeris)
     receivers = gnss.receiver_bank()
     runner = None
     if coop:
