@@ -30,6 +30,15 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, png: Path) -> Path:
+    """Attribution in the corner, tight layout, write, close."""
+    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
 def _mechanisms(columns) -> list[str]:
     return [c[: -len("_err_m")] for c in error_columns(columns)]
 
@@ -62,11 +71,7 @@ def plot_error_cdf(table: pd.DataFrame, png: Path, title: str = "") -> Path:
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title(title or "Horizontal error CDF per mechanism")
-    fig.text(0.99, 0.01, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
-    fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
-    return png
+    return _save(plt, fig, png)
 
 
 def _longest_vehicles(table: pd.DataFrame, n: int) -> list[str]:
@@ -91,11 +96,7 @@ def plot_error_time(table: pd.DataFrame, png: Path, n_vehicles: int = 3, title: 
     axes[0, 0].legend(loc="upper right", fontsize=8, ncol=len(mechs))
     axes[-1, 0].set_xlabel("simulation time [s]")
     fig.suptitle(title or "Horizontal error over time")
-    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
-    fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
-    return png
+    return _save(plt, fig, png)
 
 
 def plot_error_scatter(table: pd.DataFrame, png: Path, frame=None, title: str = "") -> Path:
@@ -121,11 +122,7 @@ def plot_error_scatter(table: pd.DataFrame, png: Path, frame=None, title: str = 
     ax.set_ylabel(f"error {axis[1]} [m]")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", markerscale=3)
-    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
-    fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
-    return png
+    return _save(plt, fig, png)
 
 
 def run_figures(run_dir: Path, frame=None) -> list[Path]:
@@ -159,8 +156,4 @@ def plot_sweep(table: pd.DataFrame, png: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title("Localization error against penetration rate (mean over seeds, min-max bars)", fontsize=9)
-    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
-    fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
-    return png
+    return _save(plt, fig, png)

@@ -193,16 +193,12 @@ _HEADER_COMMENT = re.compile(rb"<!--.*?-->\s*", re.S)
 
 
 def _run(cmd: list[str], cwd: Path, what: str) -> None:
-    env = dict(os.environ)
+    import pyproj
     import sumo
 
+    env = dict(os.environ)
     env["SUMO_HOME"] = sumo.SUMO_HOME
-    try:  # silence "Cannot find proj.db" from the SUMO binaries
-        import pyproj
-
-        env.setdefault("PROJ_DATA", pyproj.datadir.get_data_dir())
-    except Exception:  # pragma: no cover - pyproj is a dependency
-        pass
+    env.setdefault("PROJ_DATA", pyproj.datadir.get_data_dir())  # silences "Cannot find proj.db"
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=env, check=False)
     if proc.returncode != 0:
         tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
