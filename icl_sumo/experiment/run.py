@@ -108,6 +108,7 @@ class RunInputs:
     input_hashes: dict
     seeds: RunSeeds
     ephemeris: Ephemeris  # loaded and checked to cover the run's GNSS time
+    provenance: dict  # SHA-256 of every input file (SUMO inputs and the ephemeris)
 
 
 def prepare(scenario: Scenario) -> RunInputs:
@@ -128,6 +129,7 @@ def prepare(scenario: Scenario) -> RunInputs:
         routes.append(ensure_stationary_routes(net_path, scenario.stationary, seeds.demand,
                                                stand_s=scenario.sumo.warmup_s + scenario.sumo.duration_s + 10.0))
     hashes = {str(p): file_sha256(p) for p in (net_path, *routes)}
+    eph_path = data_file(scenario.gnss.ephemeris_file)
     common = dict(seed=seeds.sumo, time_to_teleport_s=scenario.sumo.time_to_teleport_s,
                   extra_args=scenario.sumo.extra_args)
     warmup_cmd = state = None
@@ -137,12 +139,13 @@ def prepare(scenario: Scenario) -> RunInputs:
         state = warm_state_path(warmup_cmd, scenario.sumo.warmup_s, sorted(hashes.values()))
     cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.step_length_s,
                        load_state=state, begin_s=scenario.sumo.warmup_s if state else None, **common)
-    ephemeris = Ephemeris.from_rinex(data_file(scenario.gnss.ephemeris_file))
+    ephemeris = Ephemeris.from_rinex(eph_path)
     t0 = utc_to_gps_s(scenario.gnss.start_utc)
     ephemeris.select(t0)  # a DataError now, before any output, if the file does not cover it
     ephemeris.select(t0 + scenario.sumo.duration_s)
+    provenance = {**hashes, str(eph_path): file_sha256(eph_path)}
     return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
-                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris)
+                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris, provenance)
 
 
 def gnss_steps_per_epoch(scenario: Scenario) -> int:
@@ -220,16 +223,14 @@ def run_scenario(
         "scenario": scenario.scenario.name,
         "scenario_folder": scenario.folder,
         "versions": _versions(),
-        "inputs": inputs.input_hashes,
+        "inputs": inputs.provenance,
         "sumo_command": shlex.join(inputs.sumo_cmd),
-        "sumo_warmup_command": shlex.join(inputs.warmup_cmd) if inputs.warmup_cmd else None,
-        "sumo_note": ("replay the same traffic with the 'sumo' binary of eclipse-sumo: run sumo_warmup_command "
-                      f"until t = {scenario.sumo.warmup_s} s and save the state (--save-state.times) to the "
-                      "--load-state file, then run sumo_command"),
+        "sumo_warmup_command": _replay_warmup(inputs, scenario.sumo.warmup_s),
+        "sumo_note": ("replay the same traffic with the 'sumo' binary of eclipse-sumo: sumo_warmup_command "
+                      "writes the warm-up state that sumo_command loads (the run uses the cached copy)"),
         "component_seeds": {"sumo": inputs.seeds.sumo, "penetration_key": inputs.seeds.penetration_key,
                             "demand": inputs.seeds.demand},
     }
-    manifest.update(_extra_manifest(scenario))
     atomic_write_json(out / "manifest.json", manifest)
     wall0 = time.perf_counter()
     try:
@@ -253,9 +254,15 @@ def run_scenario(
     return out
 
 
-def _extra_manifest(scenario: Scenario) -> dict:
-    """Input files of the components beyond SUMO (hashes for provenance)."""
-    return {}
+def _replay_warmup(inputs: RunInputs, warmup_s: float) -> str | None:
+    """The warm-up as a command for the ``sumo`` binary that writes the state file itself."""
+    if inputs.warmup_cmd is None:
+        return None
+    step = float(inputs.warmup_cmd[inputs.warmup_cmd.index("--step-length") + 1])
+    w = repr(float(warmup_s))
+    # SUMO saves a state only at a time before its end: run one step past it
+    return shlex.join([*inputs.warmup_cmd, "--end", repr(float(warmup_s) + step), "--save-state.times", w,
+                       "--save-state.files", str(inputs.state_path)])
 
 
 def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> dict:
