@@ -114,3 +114,28 @@ def test_interrupted_run_is_flagged_and_readable(tmp_path, isolated_cache):
     table = pd.read_csv(vehicles)  # whole lines only
     assert len(table) > 0 and table["raw_err_m"].notna().all()
     assert (out / "summary.csv").exists()
+
+
+def test_manifest_commands_replay_the_traffic_with_the_sumo_binary(tmp_path, isolated_cache):
+    import gzip
+    import shlex
+
+    from icl_sumo.network.build import sumo_binary
+
+    out = _run(tmp_path, "replay")
+    manifest = json.loads((out / "manifest.json").read_text())
+    cmd = shlex.split(manifest["sumo_warmup_command"])
+    k = cmd.index("--save-state.files")
+    cached, cmd[k + 1] = cmd[k + 1], str(tmp_path / "replayed.xml.gz")
+    subprocess.run([str(sumo_binary("sumo")), *cmd[1:]], check=True, capture_output=True)
+
+    def snapshot(path):
+        text = gzip.open(path).read().decode()
+        return text[text.index("<snapshot"):]  # after the header (tool name, time stamp)
+
+    assert snapshot(tmp_path / "replayed.xml.gz") == snapshot(cached)
+    # the measured run's command starts from that state
+    run_cmd = shlex.split(manifest["sumo_command"])
+    assert run_cmd[run_cmd.index("--load-state") + 1] == cached
+    proc = subprocess.run([str(sumo_binary("sumo")), *run_cmd[1:], "--end", "3"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
