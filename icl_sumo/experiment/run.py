@@ -39,7 +39,7 @@ from ..scenario import Scenario, scenario_to_dict
 from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import Frame, SumoSession, sumo_command
-from ..traffic.warmup import ensure_warm_state, warm_state_path
+from ..traffic.warmup import ensure_warm_state, warm_state_path, warmup_replay_command
 from ..settings import data_file, file_sha256
 from .record import CsvStream, atomic_write_csv, atomic_write_json, atomic_write_text
 from .summary import format_overall, summarize_file
@@ -255,14 +255,10 @@ def run_scenario(
 
 
 def _replay_warmup(inputs: RunInputs, warmup_s: float) -> str | None:
-    """The warm-up as a command for the ``sumo`` binary that writes the state file itself."""
+    """The warm-up command (``sumo`` binary) that makes the state the run starts from."""
     if inputs.warmup_cmd is None:
         return None
-    step = float(inputs.warmup_cmd[inputs.warmup_cmd.index("--step-length") + 1])
-    w = repr(float(warmup_s))
-    # SUMO saves a state only at a time before its end: run one step past it
-    return shlex.join([*inputs.warmup_cmd, "--end", repr(float(warmup_s) + step), "--save-state.times", w,
-                       "--save-state.files", str(inputs.state_path)])
+    return shlex.join(warmup_replay_command(inputs.warmup_cmd, warmup_s, inputs.state_path))
 
 
 def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> dict:

@@ -135,10 +135,6 @@ class SumoSession:
                 self._libsumo.vehicle.subscribe(vid, _VARS)
                 self._connected.add(vid)
 
-    def save_state(self, path: Path) -> None:
-        """Write SUMO's state (vehicles, signals, RNGs if the command asked) to ``path``."""
-        self._libsumo.simulation.saveState(str(path))
-
     def __exit__(self, *exc_info) -> None:
         if self._open:
             try:
