@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import ConfigError, IclError
 from .config import EstimationConfig
 from .groups import centralized_components, component_pairs, decentralized_groups
-from .rbpf import FastRbpfBank, FixInput, fix_input_from_receiver
+from .rbpf import FastRbpfBank, FixInput, align_columns, fix_input_from_receiver
 from .rbpf_exact import ExactRbpf
 
 
@@ -151,7 +151,7 @@ class MechanismRunner:
         self._next_key = 0
         self._epoch = 0
         self._t_last: float | None = None
-        self._last_bias: dict = {m: {} for m in self.banks}  # mech -> key -> (prn, bias, ess, n)
+        self._last: dict = {m: _LastUpdate.empty() for m in self.banks}  # mech -> its filters' last estimates
 
     # ------------------------------------------------------------------------------------
     def step(
@@ -257,7 +257,7 @@ class MechanismRunner:
         res = bank.step(dt, pf, pv, fi)
         v, s = len(ids), len(fi.prn)
         n_members = np.bincount(pf, minlength=len(keys)) if len(keys) else np.zeros(0, int)
-        self._last_bias[mech] = {k: (fi.prn, res.bias_m[j], res.ess[j], n_members[j]) for j, k in enumerate(keys)}
+        self._last[mech] = _LastUpdate(fi.prn, keys, res.bias_m, res.ess, n_members)
         has = filter_of >= 0
         x = np.full(v, np.nan)
         y = np.full(v, np.nan)
@@ -303,38 +303,59 @@ class MechanismRunner:
         ess = np.full(v, np.nan)
         bias = np.full((v, s), np.nan)
         nm = np.zeros(v, int)
-        last = {}
+        last_bias = np.full((len(keys), s), np.nan)
+        last_ess = np.full(len(keys), np.nan)
+        last_n = np.zeros(len(keys), int)
         starts = np.r_[0, np.flatnonzero(np.diff(pf)) + 1, len(pf)] if len(pf) else np.zeros(1, int)
         for a, b in zip(starts[:-1], starts[1:]):
             j, mem = int(pf[a]), pv[a:b]
             st = filters[keys[j]].step(t_s, [ids[i] for i in mem], fi.prn, pr[mem], sat_ecef_m, sig[mem],
                                        None if ok is None else ok[mem])
-            last[keys[j]] = (fi.prn, st.bias_m, st.ess, len(mem))
+            last_bias[j], last_ess[j], last_n[j] = st.bias_m, st.ess, len(mem)
             own = filter_of[mem] == j  # members whose own filter this is (decentralized: the host)
             vo = mem[own]
             x[vo], y[vo] = st.xy_m[own, 0], st.xy_m[own, 1]
             ess[vo], bias[vo], nm[vo] = st.ess, st.bias_m, len(mem)
-        self._last_bias[mech] = last
+        self._last[mech] = _LastUpdate(fi.prn, keys, last_bias, last_ess, last_n)
         return MechanismEstimate(x, y, ess, bias, nm)
 
     def _hold(self, mech: str, ids: list, fi: FixInput) -> MechanismEstimate:
-        """Between updates: current fix corrected by the last estimate of the vehicle's filter."""
+        """Between updates: current fix corrected by the last estimate of the vehicle's filter.
+
+        Satellites that rose since that update get a zero correction."""
         v, s = len(ids), len(fi.prn)
-        last = self._last_bias[mech]
-        x = np.asarray(fi.xy_m, float)[:, 0].copy()
-        y = np.asarray(fi.xy_m, float)[:, 1].copy()
+        last = self._last[mech]
+        xy = np.asarray(fi.xy_m, float).reshape(v, 2).copy()
+        keys = [self._owner.get(vid) if mech == "centralized" else vid for vid in ids]
+        index = last.row
+        row = np.array([index.get(k, -1) for k in keys], dtype=int)
+        has = (row >= 0) & np.isfinite(xy).all(axis=1)
         ess = np.full(v, np.nan)
         bias = np.full((v, s), np.nan)
         nm = np.zeros(v, int)
-        for i, vid in enumerate(ids):
-            key = self._owner.get(vid) if mech == "centralized" else vid
-            if key not in last or not np.isfinite(x[i]):
-                continue
-            prn_k, b_k, e_k, n_k = last[key]
-            pos = {int(p): j for j, p in enumerate(np.asarray(prn_k).tolist())}
-            b = np.array([b_k[pos[int(p)]] if int(p) in pos else 0.0 for p in fi.prn])
-            d = np.asarray(fi.bias_to_xy, float)[i] @ b
-            x[i] -= d[0]
-            y[i] -= d[1]
-            ess[i], bias[i], nm[i] = e_k, b, n_k
-        return MechanismEstimate(x, y, ess, bias, nm)
+        if has.any():
+            src, new = align_columns(last.prn, fi.prn)
+            b = last.bias_m[row[has]][:, np.maximum(src, 0)]
+            b[:, new] = 0.0
+            xy[has] -= np.einsum("vks,vs->vk", np.asarray(fi.bias_to_xy, float)[has], b)
+            ess[has], bias[has], nm[has] = last.ess[row[has]], b, last.n_members[row[has]]
+        return MechanismEstimate(xy[:, 0], xy[:, 1], ess, bias, nm)
+
+
+@dataclass(frozen=True)
+class _LastUpdate:
+    """The estimates of one mechanism's filters at its last update, by filter key."""
+
+    prn: np.ndarray  # [S] columns of bias_m
+    keys: list
+    bias_m: np.ndarray  # [F, S]
+    ess: np.ndarray  # [F]
+    n_members: np.ndarray  # [F]
+
+    @property
+    def row(self) -> dict:
+        return {k: j for j, k in enumerate(self.keys)}
+
+    @classmethod
+    def empty(cls) -> "_LastUpdate":
+        return cls(np.zeros(0, int), [], np.zeros((0, 0)), np.zeros(0), np.zeros(0, int))

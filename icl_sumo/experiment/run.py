@@ -272,7 +272,7 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
     columns = list(TRUTH_COLUMNS) + GNSS_COLUMNS + mechanism_columns("raw")
     for mech in coop:
         columns += mechanism_columns(mech)
-    gnss = GnssSimulator(scenario.gnss, inputs.frame, inputs.seeds.gnss, ref_xy_m=network_centre_xy(inputs.net_path),
+    gnss = GnssSimulator(scenario.gnss, inputs.frame, inputs.seeds.gnss, ref_xy_m=inputs.frame.centre_xy(),
                          ephemeris=inputs.ephemeris)
     receivers = gnss.receiver_bank()
     runner = None
@@ -343,17 +343,6 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool) -> d
             "sim_s_per_wall_s": round(cfg.duration_s / meas_wall, 3) if meas_wall > 0 else None,
             "time_share": {k: round(v / meas_wall, 4) for k, v in timers.items()} if meas_wall > 0 else {},
         }
-
-
-def network_centre_xy(net_path: Path) -> np.ndarray:
-    """Centre of the network's bounding box (``convBoundary``), network x/y [m]."""
-    import xml.etree.ElementTree as ET
-
-    for _ev, elem in ET.iterparse(str(net_path), events=("start",)):
-        if elem.tag == "location":
-            x0, y0, x1, y1 = (float(v) for v in elem.get("convBoundary").split(","))
-            return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    raise IclError(f"{net_path} has no <location> element (rebuild it with 'network build')")
 
 
 def _truth_block(frame: Frame, geo: GeoFrame) -> dict:

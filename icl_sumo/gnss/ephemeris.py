@@ -116,6 +116,16 @@ class _OrbitSource:
     harmonics: bool
     el: dict
 
+    def __init__(self, path: Path, records: dict, ref_key: str, toc_key: str, max_age_s: float, harmonics: bool):
+        self.path = Path(path)
+        self.prn = records["prn"]
+        self.ref_gps_s = records[ref_key]
+        self.toc_gps_s = records[toc_key]
+        self.healthy = records["health"] == 0
+        self.max_age_s = float(max_age_s)
+        self.harmonics = harmonics
+        self.el = {k: records[k] for k in _KEPLER_FIELDS + ("toe_tow_s", "af0", "af1", "af2", "tgd")}
+
     # -- record selection -------------------------------------------------------------
     def covered_interval(self) -> tuple[float, float]:
         """``(first, last)`` GPS seconds at which at least one healthy record is valid."""
@@ -195,14 +205,7 @@ class Ephemeris(_OrbitSource):
     """
 
     def __init__(self, path: Path, records: dict, alpha, beta, max_age_s: float = 7200.0):
-        self.path = Path(path)
-        self.prn = records["prn"]
-        self.ref_gps_s = records["toe_gps_s"]
-        self.toc_gps_s = records["toc_gps_s"]
-        self.healthy = records["health"] == 0
-        self.max_age_s = float(max_age_s)
-        self.harmonics = True
-        self.el = {k: records[k] for k in _KEPLER_FIELDS + ("toe_tow_s", "af0", "af1", "af2", "tgd")}
+        super().__init__(path, records, "toe_gps_s", "toc_gps_s", max_age_s, harmonics=True)
         self.klobuchar_alpha = alpha
         self.klobuchar_beta = beta
 
@@ -258,14 +261,7 @@ class Almanac(_OrbitSource):
     """
 
     def __init__(self, path: Path, records: dict, max_age_s: float = 7 * 86400.0):
-        self.path = Path(path)
-        self.prn = records["prn"]
-        self.ref_gps_s = records["toa_gps_s"]
-        self.toc_gps_s = records["toa_gps_s"]
-        self.healthy = records["health"] == 0
-        self.max_age_s = float(max_age_s)
-        self.harmonics = False
-        self.el = {k: records[k] for k in _KEPLER_FIELDS + ("toe_tow_s", "af0", "af1", "af2", "tgd")}
+        super().__init__(path, records, "toa_gps_s", "toa_gps_s", max_age_s, harmonics=False)
 
     @classmethod
     def from_yuma(cls, path: str | Path, week_rollovers: int | None = None, max_age_s: float = 7 * 86400.0) -> "Almanac":

@@ -29,15 +29,17 @@ ANN_ARBOR_PROJ = "+proj=utm +zone=17 +ellps=WGS84 +datum=WGS84 +units=m +no_defs
 ANN_ARBOR_NET_OFFSET_M = (-269172.47, -4678872.26)
 
 
-def _read_location(net_path: Path) -> tuple[str, tuple[float, float]]:
-    """Read ``projParameter`` and ``netOffset`` from the ``<location>`` element of a net."""
+def _read_location(net_path: Path) -> tuple[str, tuple[float, float], tuple[float, ...] | None]:
+    """Read ``projParameter``, ``netOffset`` and ``convBoundary`` from a net's ``<location>``."""
     # The <location> element comes right after the header; parse incrementally and stop.
     try:
         for _event, elem in ET.iterparse(str(net_path), events=("start",)):
             if elem.tag == "location":
                 proj = elem.get("projParameter", "!")
                 off = [float(v) for v in elem.get("netOffset", "0,0").split(",")]
-                return proj, (off[0], off[1])
+                box = elem.get("convBoundary")
+                bbox = tuple(float(v) for v in box.split(",")) if box else None
+                return proj, (off[0], off[1]), bbox
     except (OSError, ET.ParseError) as exc:
         raise DataError(f"cannot read SUMO network {net_path}: {exc} (rebuild it with 'network build')") from exc
     raise DataError(f"SUMO network {net_path} has no <location> element (build it from OSM with netconvert)")
@@ -55,11 +57,14 @@ class GeoFrame:
         ``netOffset`` of the network: network x/y = projected x/y + offset.
     ground_height_m:
         Ellipsoidal height used when no height is given.
+    bbox_xy_m:
+        The network's ``convBoundary`` (x0, y0, x1, y1), when built from a net file.
     """
 
     proj_params: str
     net_offset_m: tuple[float, float]
     ground_height_m: float = ANN_ARBOR_GROUND_HEIGHT_M
+    bbox_xy_m: tuple[float, ...] | None = None
     _to_lonlat: pyproj.Transformer = field(init=False, repr=False, compare=False)
     _to_proj: pyproj.Transformer = field(init=False, repr=False, compare=False)
     _geod_to_ecef: pyproj.Transformer = field(init=False, repr=False, compare=False)
@@ -80,13 +85,20 @@ class GeoFrame:
     @classmethod
     def from_net_file(cls, net_path: str | Path, ground_height_m: float = ANN_ARBOR_GROUND_HEIGHT_M) -> "GeoFrame":
         """Frame of a ``.net.xml`` file, read from its ``<location>`` element."""
-        proj, off = _read_location(Path(net_path))
-        return cls(proj, off, ground_height_m)
+        proj, off, bbox = _read_location(Path(net_path))
+        return cls(proj, off, ground_height_m, bbox)
 
     @classmethod
     def ann_arbor(cls, ground_height_m: float = ANN_ARBOR_GROUND_HEIGHT_M) -> "GeoFrame":
         """The frame of the Ann Arbor city network, usable without building the network."""
         return cls(ANN_ARBOR_PROJ, ANN_ARBOR_NET_OFFSET_M, ground_height_m)
+
+    def centre_xy(self) -> np.ndarray:
+        """Centre of the network's bounding box, network x/y [m] (``[2]``)."""
+        if self.bbox_xy_m is None:
+            raise DataError("this GeoFrame was not read from a network file, so it has no bounding box")
+        x0, y0, x1, y1 = self.bbox_xy_m
+        return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
     # -- network x/y <-> lon/lat -------------------------------------------------------
     def xy_to_lonlat(self, x_m, y_m) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,8 @@ def _eligible_lanes(net, vclass: str = "passenger"):
 
 
 def _random_places(net, n: int, min_spacing_m: float, rng: np.random.Generator):
+    from sumolib.geomhelper import positionAtShapeOffset
+
     lanes = _eligible_lanes(net)
     if not lanes:
         raise ConfigError("stationary: the network has no drivable lanes longer than 20 m")
@@ -48,8 +50,6 @@ def _random_places(net, n: int, min_spacing_m: float, rng: np.random.Generator):
             break
         lane = lanes[int(rng.integers(len(lanes)))]
         pos = float(rng.uniform(5.0, lane.getLength() - 5.0))
-        from sumolib.geomhelper import positionAtShapeOffset
-
         xy = np.asarray(positionAtShapeOffset(lane.getShape(), pos))
         if points and np.min(np.linalg.norm(np.asarray(points) - xy, axis=1)) < min_spacing_m:
             continue
