@@ -125,6 +125,28 @@ def test_seeded_reproducibility(eph):
     assert not np.allclose(a, c)
 
 
+def test_a_vehicles_errors_do_not_depend_on_the_other_vehicles(eph):
+    # common random numbers: a vehicle's pseudo-ranges are the same whoever else is in the
+    # batch, in whatever order, and whenever others join or leave
+    def track(batches):
+        s = sim(eph, seed=5)
+        out = []
+        for k, ids in enumerate(batches):
+            x = s.ref_xy_m[0] + 30.0 * np.arange(len(ids))
+            x[ids.index("a")] = s.ref_xy_m[0]
+            ep = s.epoch(0.1 * k, ids, x, np.full(len(ids), s.ref_xy_m[1]))
+            out.append(ep.pr_m[ids.index("a")])
+        return np.stack(out)
+
+    alone = track([["a"]] * 6)
+    crowd = track([["a", "b"], ["c", "a", "b"], ["a"], ["d", "e", "a"], ["a", "b"], ["f", "a"]])
+    assert np.array_equal(alone, crowd)
+    # ... while two vehicles at one place still get errors of their own
+    s = sim(eph, seed=5)
+    ep = s.epoch(0.0, ["a", "b"], np.full(2, s.ref_xy_m[0]), np.full(2, s.ref_xy_m[1]))
+    assert np.abs(ep.noncommon_m[0] - ep.noncommon_m[1]).min() > 0
+
+
 def test_errors_of_nearby_receivers_are_correlated(eph):
     # error of the 60-s mean fix (white noise and most multipath average out), over seeds
     e1, e2 = [], []

@@ -24,6 +24,14 @@ def test_sweep_on_dask_workers_and_resume(tmp_path, isolated_cache):
     v05 = set(pd.read_csv(out / "pen0.5_seed1" / "vehicles.csv")["vehicle_id"])
     v10 = set(pd.read_csv(out / "pen1_seed1" / "vehicles.csv")["vehicle_id"])
     assert v05 <= v10 and len(v10) == 4
+    # ... and each of them has the same pseudo-ranges, so the same raw fix, at both rates
+    # (common random numbers: paired comparisons across penetration rates)
+    cols = ["t_s", "vehicle_id", "raw_x_m", "raw_y_m", "raw_err_m"]
+    r05 = pd.read_csv(out / "pen0.5_seed1" / "vehicles.csv")[cols]
+    r10 = pd.read_csv(out / "pen1_seed1" / "vehicles.csv")[cols]
+    r10 = r10[r10["vehicle_id"].isin(v05)]
+    key = ["vehicle_id", "t_s"]
+    pd.testing.assert_frame_equal(r05.sort_values(key).reset_index(drop=True), r10.sort_values(key).reset_index(drop=True))
 
     # an unfinished run is moved aside and redone; complete runs are kept as they are
     manifest = out / "pen1_seed2" / "manifest.json"

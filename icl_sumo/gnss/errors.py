@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..keyed_random import hash64_of_ids, keyed_normals
 from .config import GnssConfig
 from .receiver import C_MPS
 
@@ -143,12 +144,19 @@ class NonCommonErrorModel:
     sigma_m[V,S])`` with ``sigma_m`` the 1-sigma of the non-common error (what a receiver
     assumes for its weights). Vehicles not passed are forgotten; a vehicle's clock and
     multipath restart from their priors when it reappears.
+
+    The random numbers are keyed (:func:`icl_sumo.keyed_random.keyed_normals` of the
+    vehicle id's hash, the epoch time in milliseconds and the satellite), not drawn from a
+    stream: a vehicle's errors depend only on ``key``, its id and its own history, not on
+    which other vehicles are in the batch, so runs at different penetration rates give a
+    vehicle connected in both the same pseudo-ranges (common random numbers).
     """
 
-    def __init__(self, cfg: GnssConfig, rng: np.random.Generator):
+    def __init__(self, cfg: GnssConfig, key: int):
         self.cfg = cfg
-        self.rng = rng
+        self.key = int(key)
         self._index: dict = {}
+        self._id_hash = np.zeros(0, dtype=np.uint64)
         self._mp = np.zeros((0, MAX_PRN + 1))  # unit-variance multipath states, NaN = new
         self._clk = np.zeros((0, 2))  # bias [m], drift [m/s]
         self._t = np.zeros(0)
@@ -171,6 +179,9 @@ class NonCommonErrorModel:
         s = prn.size
         rows = np.array([self._index.get(i, -1) for i in ids], dtype=np.int64)
         have = rows >= 0
+        id_hash = np.zeros(v, dtype=np.uint64)
+        id_hash[have] = self._id_hash[rows[have]]
+        id_hash[~have] = hash64_of_ids(self.key, (i for i, h in zip(ids, have) if not h))
         mp = np.full((v, MAX_PRN + 1), np.nan)
         clk = np.zeros((v, 2))
         dt = np.zeros(v)
@@ -183,8 +194,11 @@ class NonCommonErrorModel:
         keep[prn] = True
         mp[:, ~keep] = np.nan
 
-        z = self.rng.standard_normal((v, s, 2))  # [white noise, multipath innovation]
-        zc = self.rng.standard_normal((v, 2))
+        # keyed draws: lanes 2*prn + {0: white noise, 1: multipath innovation}, then 2 clock lanes
+        lanes = np.r_[2 * prn, 2 * prn + 1, 2 * (MAX_PRN + 1), 2 * (MAX_PRN + 1) + 1]
+        zk = keyed_normals(id_hash, int(round(float(t_s) * 1000.0)), lanes)  # [V, 2S+2]
+        z = np.stack([zk[:, :s], zk[:, s : 2 * s]], axis=-1)  # [V, S, 2]
+        zc = zk[:, 2 * s :]  # [V, 2]
         # multipath GM in unit variance
         cur = mp[:, prn]
         new = ~np.isfinite(cur)
@@ -208,6 +222,7 @@ class NonCommonErrorModel:
         sigma = np.broadcast_to(f * max(np.hypot(cfg.noise_sigma_m, cfg.multipath_sigma_m), 0.01), (v, s)).copy()
 
         self._index = {i: k for k, i in enumerate(ids)}
+        self._id_hash = id_hash
         self._mp = mp
         self._clk = clk
         self._t = np.full(v, float(t_s))

@@ -62,8 +62,8 @@ class GnssSimulator:
 
     Parameters
     ----------
-    cfg: settings; frame: the network's GeoFrame; seed_seq: spawns the generators of the
-    common and non-common error models (no global RNG).
+    cfg: settings; frame: the network's GeoFrame; seed_seq: spawns the common error
+    model's generator and the non-common model's hash key (no global RNG).
     ref_xy_m: city reference point (network x/y) for satellite visibility, travel time,
     Klobuchar and the gradient origin; None = downtown Ann Arbor (42.2808 N, 83.7430 W)
     in this frame. Callers with another network should pass its centre.
@@ -84,9 +84,9 @@ class GnssSimulator:
         self.eph = ephemeris if ephemeris is not None else Ephemeris.from_rinex(data_file(cfg.ephemeris_file))
         self.t0_gps_s = utc_to_gps_s(cfg.start_utc)
         self.eph.select(self.t0_gps_s)  # fail early (DataError) if the start is not covered
-        rng_c, rng_n = (np.random.default_rng(s) for s in seed_seq.spawn(2))
-        self.common = CommonErrorModel(cfg, rng_c)
-        self.noncommon = NonCommonErrorModel(cfg, rng_n)
+        seq_c, seq_n = seed_seq.spawn(2)
+        self.common = CommonErrorModel(cfg, np.random.default_rng(seq_c))
+        self.noncommon = NonCommonErrorModel(cfg, int(seq_n.generate_state(1, np.uint64)[0]))
         if ref_xy_m is None:
             ref_xy_m = np.array(frame.lonlat_to_xy(ANN_ARBOR_LON_DEG, ANN_ARBOR_LAT_DEG), float)
         self.ref_xy_m = np.asarray(ref_xy_m, float).reshape(2)

@@ -10,20 +10,16 @@ choice does not depend on the order in which vehicles depart.
 
 from __future__ import annotations
 
-import hashlib
 from typing import Iterable
 
 import numpy as np
 
+from ..keyed_random import hash64_of_ids
+
 
 def uniform_of_ids(key: int, vehicle_ids: Iterable[str]) -> np.ndarray:
     """u[V] in [0, 1): one keyed-hash draw per vehicle id (blake2b, 64 bits)."""
-    k = int(key).to_bytes(16, "little", signed=False)
-    out = [
-        int.from_bytes(hashlib.blake2b(str(v).encode(), digest_size=8, key=k).digest(), "little") / 2.0**64
-        for v in vehicle_ids
-    ]
-    return np.asarray(out, dtype=float)
+    return hash64_of_ids(key, vehicle_ids).astype(np.float64) / 2.0**64
 
 
 def is_connected(key: int, vehicle_ids: Iterable[str], penetration: float) -> np.ndarray:
