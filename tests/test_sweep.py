@@ -32,6 +32,13 @@ def test_sweep_on_dask_workers_and_resume(tmp_path, isolated_cache):
     r10 = r10[r10["vehicle_id"].isin(v05)]
     key = ["vehicle_id", "t_s"]
     pd.testing.assert_frame_equal(r05.sort_values(key).reset_index(drop=True), r10.sort_values(key).reset_index(drop=True))
+    # the paired table: per seed, the rate-0.5 vehicles at both rates; their raw errors agree
+    paired = pd.read_csv(out / "sweep_paired.csv")
+    raw = paired[(paired["mechanism"] == "raw") & (paired["seed"] == 1)].set_index("penetration")
+    assert set(raw.index) == {0.5, 1.0} and (raw["panel_penetration"] == 0.5).all()
+    assert raw.loc[0.5, "rmse_m"] == raw.loc[1.0, "rmse_m"] and raw.loc[0.5, "n"] == raw.loc[1.0, "n"] == len(r05)
+    overall = table[(table["mechanism"] == "raw") & (table["seed"] == 1)].set_index("penetration")
+    assert raw.loc[0.5, "rmse_m"] == pytest.approx(overall.loc[0.5, "rmse_m"], abs=1e-4)
 
     # an unfinished run is moved aside and redone; complete runs are kept as they are
     manifest = out / "pen1_seed2" / "manifest.json"

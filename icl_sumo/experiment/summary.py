@@ -20,7 +20,8 @@ def error_columns(columns) -> list[str]:
     return [c for c in columns if c.endswith(ERR_SUFFIX) and not c.endswith(("_along_err_m", "_cross_err_m"))]
 
 
-def _stats(err: pd.Series) -> dict:
+def stats(err: pd.Series) -> dict:
+    """rmse_m, mean_m, p95_m and n of the finite errors."""
     e = err.dropna().to_numpy()
     if e.size == 0:
         return {"rmse_m": np.nan, "mean_m": np.nan, "p95_m": np.nan, "n": 0}
@@ -41,9 +42,9 @@ def summarize(table: pd.DataFrame) -> pd.DataFrame:
     cols = error_columns(table.columns)
     for col in cols:
         mech = col[: -len(ERR_SUFFIX)]
-        rows.append({"vehicle_id": "ALL", "mechanism": mech, **_stats(table[col])})
+        rows.append({"vehicle_id": "ALL", "mechanism": mech, **stats(table[col])})
         for vid, group in table.groupby("vehicle_id", sort=True):
-            rows.append({"vehicle_id": str(vid), "mechanism": mech, **_stats(group[col])})
+            rows.append({"vehicle_id": str(vid), "mechanism": mech, **stats(group[col])})
     out = pd.DataFrame(rows, columns=["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
     if "raw" in set(out["mechanism"]):
         raw = out[out["mechanism"] == "raw"].set_index("vehicle_id")["rmse_m"]

@@ -8,8 +8,10 @@ after another in this process with ``--workers 1``.
 
 A sweep can be resumed: runs whose manifest says ``complete`` are kept; an unfinished
 run folder is moved aside (``<name>.unfinished-<k>``, nothing is deleted) and run again.
-At the end ``sweep_summary.csv`` holds the overall row of every run and mechanism, and
-``sweep_rmse.png`` the RMSE against the penetration rate (mean and spread over seeds).
+At the end ``sweep_summary.csv`` holds the overall row of every run and mechanism,
+``sweep_paired.csv`` the same for one fixed set of vehicles per seed (those connected at
+the lowest rate, :func:`collect_paired`), and ``sweep_rmse.png`` the RMSE against the
+penetration rate (mean and spread over seeds; dashed: the paired panel).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import pandas as pd
 from ..errors import ConfigError, IclError
 from ..scenario import load_scenario
 from .record import atomic_write_csv
+from .summary import ERR_SUFFIX, error_columns, stats
 
 
 @dataclass(frozen=True)
@@ -125,10 +128,12 @@ def sweep(
         bar.close()
     table = collect(out_dir, points)
     atomic_write_csv(out_dir / "sweep_summary.csv", table)
+    paired = collect_paired(out_dir, points)
+    atomic_write_csv(out_dir / "sweep_paired.csv", paired)
     if not table.empty:
         from ..report.plots import plot_sweep
 
-        plot_sweep(table, out_dir / "sweep_rmse.png")
+        plot_sweep(table, out_dir / "sweep_rmse.png", paired)
     if failures:
         raise IclError(f"{len(failures)} run(s) of the sweep failed, first: {failures[0]} (re-run the sweep to retry them)")
     return table
@@ -182,3 +187,34 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=["penetration", "seed", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
     return pd.concat(rows, ignore_index=True)
+
+
+def collect_paired(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
+    """The same vehicles at every rate: per seed, the rows (vehicle, t_s) of the lowest
+    complete penetration rate (the panel), looked up in every rate's run of that seed.
+
+    Connected sets are nested and a vehicle's GNSS errors do not depend on the others
+    (common random numbers), so the panel's raw errors are identical at every rate and
+    the change of a mechanism's error along the rates is the effect of more connected
+    neighbours on the same vehicles, free of the sampling noise of a growing vehicle set.
+    Columns: penetration, seed, panel_penetration, mechanism, rmse_m, mean_m, p95_m, n.
+    """
+    cols = ["penetration", "seed", "panel_penetration", "mechanism", "rmse_m", "mean_m", "p95_m", "n"]
+    rows = []
+    for seed in sorted({pt.seed for pt in points}):
+        done = sorted((pt for pt in points if pt.seed == seed and _is_complete(Path(out_dir) / pt.name)),
+                      key=lambda pt: pt.penetration)
+        if not done:
+            continue
+        panel = None
+        for pt in done:
+            csv = Path(out_dir) / pt.name / "vehicles.csv"
+            err_cols = error_columns(pd.read_csv(csv, nrows=0).columns)
+            t = pd.read_csv(csv, usecols=["t_s", "vehicle_id", *err_cols], dtype={"vehicle_id": str})
+            if panel is None:
+                panel = t[["t_s", "vehicle_id"]]
+            t = panel.merge(t, on=["t_s", "vehicle_id"], how="left")
+            for col in err_cols:
+                rows.append({"penetration": pt.penetration, "seed": seed, "panel_penetration": done[0].penetration,
+                             "mechanism": col[: -len(ERR_SUFFIX)], **stats(t[col])})
+    return pd.DataFrame(rows, columns=cols).round({"rmse_m": 4, "mean_m": 4, "p95_m": 4})

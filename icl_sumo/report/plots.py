@@ -141,19 +141,29 @@ def run_figures(run_dir: Path, frame=None) -> list[Path]:
     ]
 
 
-def plot_sweep(table: pd.DataFrame, png: Path) -> Path:
-    """RMSE against penetration rate per mechanism: mean over seeds, bars = min..max."""
+def plot_sweep(table: pd.DataFrame, png: Path, paired: pd.DataFrame | None = None) -> Path:
+    """RMSE against penetration rate per mechanism: mean over seeds, bars = min..max;
+    with ``paired`` (:func:`icl_sumo.experiment.sweep.collect_paired`) also, dashed, the
+    RMSE of the vehicles connected at the lowest rate."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    colours = {}
     for mech, g in table.groupby("mechanism", sort=False):
         stats = g.groupby("penetration")["rmse_m"].agg(["mean", "min", "max"]).sort_index()
         x = stats.index.to_numpy(float)
-        ax.errorbar(x, stats["mean"], yerr=[stats["mean"] - stats["min"], stats["max"] - stats["mean"]],
-                    marker="o", capsize=3, label=str(mech))
+        line = ax.errorbar(x, stats["mean"], yerr=[stats["mean"] - stats["min"], stats["max"] - stats["mean"]],
+                           marker="o", capsize=3, label=str(mech))
+        colours[mech] = line[0].get_color()
+    if paired is not None and not paired.empty and paired["penetration"].nunique() > 1:
+        for mech, g in paired.groupby("mechanism", sort=False):
+            m = g.groupby("penetration")["rmse_m"].mean().sort_index()
+            ax.plot(m.index.to_numpy(float), m.to_numpy(), ls="--", marker=".", color=colours.get(mech),
+                    label=f"{mech}, same vehicles")
     ax.set_xlabel("penetration rate (share of vehicles connected)")
     ax.set_ylabel("horizontal RMSE [m]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("Localization error against penetration rate (mean over seeds, min-max bars)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.set_title("Localization error against penetration rate (mean over seeds, min-max bars;\n"
+                 "dashed: the vehicles connected at the lowest rate)", fontsize=9)
     return _save(plt, fig, png)
