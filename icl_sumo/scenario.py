@@ -111,14 +111,14 @@ def _describe_allowed(f: dataclasses.Field, typ: Any) -> str:
     if meta.get("choices"):
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     lo, hi = meta.get("lo"), meta.get("hi")
-    name = getattr(typ, "__name__", str(typ))
+    name = {"int": "an integer", "float": "a number"}.get(getattr(typ, "__name__", str(typ)), f"a {typ}")
     if lo is not None and hi is not None:
-        return f"a {name} in [{lo}, {hi}]"
+        return f"{name} in [{lo}, {hi}]"
     if lo is not None:
-        return f"a {name} >= {lo}"
+        return f"{name} >= {lo}"
     if hi is not None:
-        return f"a {name} <= {hi}"
-    return f"a {name}"
+        return f"{name} <= {hi}"
+    return name
 
 
 def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:

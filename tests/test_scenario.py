@@ -39,12 +39,12 @@ def test_defaults_and_overrides(tmp_path):
 @pytest.mark.parametrize(
     "text, overrides, expected",
     [
-        ("[traffic]\npenetration = 1.5\n", [], "traffic.penetration = 1.5 is out of range: expected a float in [0.0, 1.0]"),
+        ("[traffic]\npenetration = 1.5\n", [], "traffic.penetration = 1.5 is out of range: expected a number in [0.0, 1.0]"),
         ("", ["sumo.duration_s=-1"], "sumo.duration_s = -1.0 is out of range"),
         ("[gnss]\nfoo = 1\n", [], "unknown key 'gnss.foo'"),
         ("[nosuch]\na = 1\n", [], "unknown key 'nosuch'"),
         ("", ["traffic.penetration=abc"], "traffic.penetration = 'abc' is not allowed"),
-        ("", ["estimation.n_particles=2.5"], "estimation.n_particles = 2.5 is not allowed"),
+        ("", ["estimation.n_particles=2.5"], "estimation.n_particles = 2.5 is not allowed: expected an integer in [2, 100000]"),
         ("", ["gnss.receiver_kind=kalman"], "gnss.receiver_kind = 'kalman' is not allowed: expected one of"),
         ("", ["sumo"], "--set 'sumo' is not of the form section.key=value"),
         ("[traffic\n", [], "not valid TOML"),
