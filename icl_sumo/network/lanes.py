@@ -481,20 +481,38 @@ class LaneMap:
         if fg.size:
             cand, count = self.segments_near(cx[fg], cy[fg], rad[fg])
             cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
-            for sel, tab, seg in self._score_blocks(starts, fg, cand, count):
+            rho = np.sqrt((px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2)
+            shells = (rho, cx, cy, r, d_c, lim)
+            for sel, tab, seg in self._score_blocks(starts, fg, cand, count, shells):
                 sx, sy = px[sel], py[sel]
                 write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
         return LaneQuery(*(a.reshape(shape) for a in out))
 
-    def _score_blocks(self, starts, fg, cand, count):
+    def _score_blocks(self, starts, fg, cand, count, shells):
         """Yield ``(points, candidate rows, segments)`` blocks for the exact scoring.
 
         Blocks of about ``_CHUNK * DEFAULT_K`` point-candidate pairs: a big group alone (a
         slice of its points, its candidates ``[C, 5]`` broadcast against them), runs of
-        small groups together (candidates padded to the run's widest row, ``[n, C, 5]``
-        gathered per point). Groups without candidates are skipped (no lane in reach).
+        small groups together, in order of their candidate count (candidates padded to the
+        run's widest row, ``[n, C, 5]`` gathered per point). Groups without candidates are
+        skipped (no lane in reach).
+
+        A big group's points within half its radius of its centre (most of a particle
+        cloud: the radius is set by the farthest particle) are scored against only the
+        candidates that can be nearest to them: with ``rho`` a point's distance from the
+        centre, its nearest segment is within ``d_c + 2 rho`` (and, with a distance limit,
+        only segments within ``lim + rho`` count), the bound of :meth:`nearest_grouped`
+        applied per point. ``shells = (rho [n], cx [G], cy [G], r [G], d_c [G], lim)``.
+        Selecting with a mask keeps the candidates ascending, so ties still go to the
+        lowest segment index.
         """
+        rho, cx, cy, r, d_c, lim = shells
         budget = _CHUNK * DEFAULT_K
+        # groups by candidate count: a run of small groups is padded to its widest row, so
+        # neighbours of similar width waste little (point order does not matter: results
+        # are written back by index)
+        order = np.argsort(count, kind="stable")
+        fg, cand, count = fg[order], cand[order], count[order]
         sizes = starts[fg + 1] - starts[fg]
         j = 0
         while j < fg.size:
@@ -506,9 +524,24 @@ class LaneMap:
                 g = fg[j]
                 segs = cand[j, :c]
                 tab = self._tab[segs]
-                step = max(1, budget // c)
-                for s0 in range(starts[g], starts[g + 1], step):
-                    yield slice(s0, min(s0 + step, starts[g + 1])), tab, segs
+                s0, s1 = int(starts[g]), int(starts[g + 1])
+                r_in = 0.5 * r[g]
+                d_cs = np.sqrt(_foot_d2(cx[g : g + 1], cy[g : g + 1], tab)[0][0])  # [C] from the centre
+                near = d_cs <= min(d_c[g] + 2.0 * r_in, lim + r_in) * (1 + 1e-9) + 1e-9
+                if near.sum() > 0.75 * c:  # one pass over all candidates
+                    step = max(1, budget // c)
+                    for b0 in range(s0, s1, step):
+                        yield slice(b0, min(b0 + step, s1)), tab, segs
+                    j += 1
+                    continue
+                inner = rho[s0:s1] <= r_in
+                for pts, tab_p, segs_p in ((s0 + np.flatnonzero(inner), tab[near], segs[near]),
+                                           (s0 + np.flatnonzero(~inner), tab, segs)):
+                    if pts.size == 0 or segs_p.size == 0:  # no segment in reach: left unmatched
+                        continue
+                    step = max(1, budget // segs_p.size)
+                    for b0 in range(0, pts.size, step):
+                        yield pts[b0 : b0 + step], tab_p, segs_p
                 j += 1
                 continue
             j1, acc, cmax = j, 0, 0
@@ -519,9 +552,14 @@ class LaneMap:
                 acc += sizes[j1]
                 cmax = cm
                 j1 += 1
-            sel = np.concatenate([np.arange(starts[fg[b]], starts[fg[b] + 1]) for b in range(j, j1)])
-            segs = cand[np.repeat(np.arange(j, j1), sizes[j:j1]), :cmax]  # [n, C]
-            yield sel, self._tab[segs], segs
+            sz = sizes[j:j1]
+            sel = np.repeat(starts[fg[j:j1]] - (np.cumsum(sz) - sz), sz) + np.arange(int(sz.sum()))
+            rows = cand[j:j1, :cmax]  # [R, C]
+            # the run's rows once ([5, R, C], small), then copied per point along the point
+            # axis: a block copy instead of a gather from the whole table, and each column
+            # of the [n, C, 5] view is contiguous for the arithmetic of _foot_d2
+            cols = np.ascontiguousarray(np.moveaxis(self._tab[rows], -1, 0))
+            yield sel, np.moveaxis(np.repeat(cols, sz, axis=1), 0, -1), np.repeat(rows, sz, axis=0)
             j = j1
 
     @staticmethod
