@@ -459,7 +459,8 @@ class LaneMap:
         size = np.diff(starts)
         cx = np.add.reduceat(px, starts[:-1]) / size
         cy = np.add.reduceat(py, starts[:-1]) / size
-        r2 = np.maximum.reduceat((px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2, starts[:-1])
+        rho2 = (px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2  # [n] from the group centre
+        r2 = np.maximum.reduceat(rho2, starts[:-1])
         r = np.sqrt(r2) * (1 + 1e-9) + 1e-9
         d_c = np.sqrt(self._search(cx, cy, np.inf)[0])
         rad = np.minimum(d_c + 2.0 * r, lim + r) * (1 + 1e-9) + 1e-9
@@ -481,8 +482,7 @@ class LaneMap:
         if fg.size:
             cand, count = self.segments_near(cx[fg], cy[fg], rad[fg])
             cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
-            rho = np.sqrt((px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2)
-            shells = (rho, cx, cy, r, d_c, lim)
+            shells = (rho2, cx, cy, r, d_c, lim)
             for sel, tab, seg in self._score_blocks(starts, fg, cand, count, shells):
                 sx, sy = px[sel], py[sel]
                 write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
@@ -502,11 +502,12 @@ class LaneMap:
         candidates that can be nearest to them: with ``rho`` a point's distance from the
         centre, its nearest segment is within ``d_c + 2 rho`` (and, with a distance limit,
         only segments within ``lim + rho`` count), the bound of :meth:`nearest_grouped`
-        applied per point. ``shells = (rho [n], cx [G], cy [G], r [G], d_c [G], lim)``.
+        applied per point. ``shells = (rho2 [n] (squared), cx [G], cy [G], r [G], d_c [G],
+        lim)``.
         Selecting with a mask keeps the candidates ascending, so ties still go to the
         lowest segment index.
         """
-        rho, cx, cy, r, d_c, lim = shells
+        rho2, cx, cy, r, d_c, lim = shells
         budget = _CHUNK * DEFAULT_K
         # groups by candidate count: a run of small groups is padded to its widest row, so
         # neighbours of similar width waste little (point order does not matter: results
@@ -534,7 +535,7 @@ class LaneMap:
                         yield slice(b0, min(b0 + step, s1)), tab, segs
                     j += 1
                     continue
-                inner = rho[s0:s1] <= r_in
+                inner = rho2[s0:s1] <= r_in * r_in
                 for pts, tab_p, segs_p in ((s0 + np.flatnonzero(inner), tab[near], segs[near]),
                                            (s0 + np.flatnonzero(~inner), tab, segs)):
                     if pts.size == 0 or segs_p.size == 0:  # no segment in reach: left unmatched
