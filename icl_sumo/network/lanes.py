@@ -494,8 +494,8 @@ class LaneMap:
         Blocks of about ``_CHUNK * DEFAULT_K`` point-candidate pairs: a big group alone (a
         slice of its points, its candidates ``[C, 5]`` broadcast against them), runs of
         small groups together, in order of their candidate count (candidates padded to the
-        run's widest row, ``[n, C, 5]`` gathered per point). Groups without candidates are
-        skipped (no lane in reach).
+        run's widest row, ``[n, C, 5]`` copied per point from the run's rows). Groups
+        without candidates are skipped (no lane in reach).
 
         A big group's points within half its radius of its centre (most of a particle
         cloud: the radius is set by the farthest particle) are scored against only the
