@@ -185,7 +185,8 @@ def make_scenario(
 def receiver_fixes(sc: Scenario, cfg: ReceiverConfig | None = None) -> list:
     """Each epoch's :class:`ReceiverFix` of all vehicles (their own EKFs)."""
     bank = ReceiverBank(sc.frame, cfg)
-    return [bank.step(float(sc.t_s[k]), sc.ids, sc.pr_m[k], sc.sat_ecef_m[k], sigma_m=sc.sigma_m) for k in range(len(sc.t_s))]
+    return [bank.step(float(sc.t_s[k]), sc.ids, sc.pr_m[k], sc.sat_ecef_m[k], sigma_m=sc.sigma_m, prn=sc.prn)
+            for k in range(len(sc.t_s))]
 
 
 def observation(sc: Scenario, k: int, keep=None) -> GnssObservation:

@@ -68,6 +68,20 @@ class EstimationConfig:
     road_conditioning: bool = param(
         True, doc="condition each member's state on its lane (off: the road likelihood re-applied at every update)"
     )
+    # A car standing still is at the same place at every update: its lane says the same
+    # thing each time, however its fix error renews. Its state is then kept unconditioned
+    # (the parent of the conditioning) and its road likelihood enters each update as the
+    # ratio to its value at the last update (the increments telescope: the filter holds the
+    # lane probability of where the car stands now, once), instead of as a new factor.
+    # "Standing" is what the vehicle's own receiver says: its speed below this.
+    standing_speed_mps: float = param(
+        0.5, lo=0.0, hi=10.0,
+        doc="a member slower than this stands still: its road likelihood enters as the ratio to its last value",
+    )
+    state_memory_s: float = param(
+        10.0, lo=0.0, hi=1e5,
+        doc="a member missing from an update (a lost packet) keeps its road-conditioned state this long [s]",
+    )
     # Measured on receivers standing in Ann Arbor with the common errors off (30 receivers,
     # 1,500 s): with the default carrier smoothing (gnss.receiver.smoothing_s = 100) the fix
     # error's autocorrelation is 0.97 / 0.90 / 0.64 / 0.35 at 1 / 20 / 80 / 160 s, an AR(1)
@@ -83,14 +97,6 @@ class EstimationConfig:
         2.0, lo=0.0, hi=1e4,
         doc="the filters take a fix's error covariance as this times what its receiver reports (measured ~2; raw code ~3)",
     )
-    # Off by default: the pseudo-range residual sharpens the posterior of the bias
-    # components outside the geometry's span faster than 200 particles can follow; the
-    # weights collapse (ESS 2-11 of 200) and the cloud's mean then wanders in the directions
-    # no road constrains (tools/study_diversity.py; rush hour 100 s: centralized 46.7 % vs
-    # 34.5 %, decentralized 37.1 % vs 24.3 % RMSE reduction without / with it). With the
-    # carrier-smoothed receivers its weights are decimetres while the residuals stay
-    # correlated over minutes, which makes it sharper still (crossroad4 60 s, seed 3:
-    # centralized 2.91 m with it against a raw 2.48 m).
     # Recovery from a wrong or lost mode (sensor resetting with a mixture proposal,
     # FastRbpfBank.inject): particle filters lose the modes of a multimodal posterior (a car
     # standing still cannot tell its lane from the opposite one) through resampling; a few
@@ -103,7 +109,7 @@ class EstimationConfig:
     )
     recovery_sigma_m: float = param(3.0, lo=0.0, hi=100.0, doc="position-domain shift of the redrawn particles, 1-sigma [m]")
     recovery_trigger: float = param(
-        0.05, lo=0.0, hi=1.0, doc="a filter whose likelihood per member stays below this is lost: a burst follows"
+        0.05, lo=1e-12, hi=1.0, doc="a filter whose likelihood per member stays below this is lost: a burst follows"
     )
     recovery_updates: int = param(2, lo=1, hi=10_000, doc="updates below the trigger before a burst")
     recovery_burst_fraction: float = param(0.25, lo=0.0, hi=1.0, doc="share of a lost filter's particles redrawn")
@@ -112,18 +118,27 @@ class EstimationConfig:
         "conditional", choices=("conditional", "prior"),
         doc="a satellite that rises: its column drawn given each particle's others and the residuals, or from the prior",
     )
+    # Off by default: the pseudo-range residual sharpens the posterior of the bias
+    # components outside the geometry's span faster than 200 particles can follow; the
+    # weights collapse (ESS 2-11 of 200) and the cloud's mean then wanders in the directions
+    # no road constrains (tools/study_diversity.py; rush hour 100 s: centralized 46.7 % vs
+    # 34.5 %, decentralized 37.1 % vs 24.3 % RMSE reduction without / with it). With the
+    # carrier-smoothed receivers its weights are decimetres while the residuals stay
+    # correlated over minutes, which makes it sharper still (crossroad4 60 s, seed 3:
+    # centralized 2.91 m with it against a raw 2.48 m).
     use_residual: bool = param(
         False, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
     )
     match_max_dist_m: float = param(
         50.0, lo=1.0, hi=1000.0, doc="no lane within this distance -> the floored road likelihood"
     )
-    # With road conditioning this bounds the members' fix-error state from below (the state
-    # then absorbs it); a floor larger than the receivers' own errors (0.16-0.18 m smoothed,
-    # 0.3-0.6 m raw code) makes every posterior too wide (coverage ~1.0) and lets the state
-    # soak up what the common errors should explain. It was 1.0, applied to the likelihood.
+    # With road conditioning this floors the covariance a member's fix-error state starts
+    # from and decays to (fix_cov_scale times what its receiver reports; the conditioned
+    # state can go below it). A floor larger than the receivers' own errors (0.13-0.22 m
+    # smoothed, 0.3-0.6 m raw code) makes every posterior too wide and lets the state soak
+    # up what the common errors should explain. It was 1.0, applied to the likelihood.
     min_cross_sigma_m: float = param(
-        0.3,
+        0.15,
         lo=0.0,
         hi=100.0,
         doc="lower bound of the position std across the lane [m]: of the members' fix-error state with road "

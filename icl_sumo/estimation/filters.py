@@ -165,7 +165,8 @@ class ExactFilters:
         starts = np.r_[0, np.flatnonzero(np.diff(pf)) + 1, len(pf)] if len(pf) else np.zeros(1, int)
         for a, b in zip(starts[:-1], starts[1:]):
             j, mem = int(pf[a]), pv[a:b]
-            st = filters[j].update([ids[i] for i in mem], pr[mem], obs.sat_ecef_m, sig[mem], ok[mem])
+            head = None if fix.heading_deg is None else np.asarray(fix.heading_deg, float)[mem]
+            st = filters[j].update([ids[i] for i in mem], pr[mem], obs.sat_ecef_m, sig[mem], ok[mem], heading_deg=head)
             bias[j], ess[j] = st.bias_m, st.ess
             own = plan.report_pair[mem] == np.arange(a, b)  # members that report from this filter
             xy[mem[own]] = st.xy_m[own]

@@ -62,12 +62,19 @@ def road_settings(cfg) -> dict:
     )
 
 
-def _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps: float, heading_tol_deg: float, max_dist_m):
-    """The nearest lane of each position; with ``vel_mps`` a vehicle faster than
-    ``heading_min_speed_mps`` only looks at the lanes of its direction of travel (within
-    ``heading_tol_deg`` of its velocity), a slower one at the lanes of both directions."""
+def _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps: float, heading_tol_deg: float, max_dist_m,
+           heading_deg=None):
+    """The nearest lane of each position; with ``heading_deg`` (broadcast to the
+    positions, NaN = unknown) a vehicle of known direction only looks at the lanes of its
+    direction of travel (within ``heading_tol_deg``), one of unknown direction at the lanes
+    of both directions; without it the direction is that of ``vel_mps`` when the vehicle is
+    faster than ``heading_min_speed_mps``."""
     heading = None
-    if vel_mps is not None:
+    if heading_deg is not None:
+        heading = np.broadcast_to(np.asarray(heading_deg, float), x.shape)
+        if not np.isfinite(heading).any():
+            heading = None
+    elif vel_mps is not None:
         vel = np.broadcast_to(np.asarray(vel_mps, float), x.shape + (2,))
         speed = np.hypot(vel[..., 0], vel[..., 1])
         heading = np.where(speed > heading_min_speed_mps, np.degrees(np.arctan2(vel[..., 0], vel[..., 1])) % 360.0,
@@ -105,7 +112,8 @@ class RoadMeasurement:
     (1: no information, e.g. no lane within reach or a floored likelihood); sigma_m:
     ``[...]`` the predictive standard deviation across the lane; gain_per_m: ``[...]`` ``(m -
     d) / s^2``, so that a state ``X`` with covariance ``P`` and lateral row ``h`` moves by
-    ``P h gain_per_m`` (``shift_m`` is that for the position alone).
+    ``P h gain_per_m`` (``shift_m`` is that for the position alone); lane: ``[...]`` int the
+    matched lane (-1: none within reach).
     """
 
     log_lik: np.ndarray
@@ -114,6 +122,12 @@ class RoadMeasurement:
     var_ratio: np.ndarray
     sigma_m: np.ndarray
     gain_per_m: np.ndarray
+    lane: np.ndarray | None = None
+
+    def take(self, idx) -> "RoadMeasurement":
+        """The measurements of rows ``idx`` (first axis)."""
+        return RoadMeasurement(*(None if a is None else a[idx] for a in (
+            self.log_lik, self.shift_m, self.normal, self.var_ratio, self.sigma_m, self.gain_per_m, self.lane)))
 
 
 def truncated_moments(d_m, half_width_m, sigma_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -152,6 +166,7 @@ def road_measurement(
     heading_min_speed_mps: float = 2.0,
     heading_tol_deg: float = 90.0,
     group: np.ndarray | None = None,
+    heading_deg: np.ndarray | None = None,
 ) -> RoadMeasurement:
     """The road likelihood and the conditioning of the position on it, for positions
     ``x_m, y_m`` ``[...]`` with predictive covariance ``cov_xy_m2[..., 2, 2]``
@@ -168,8 +183,10 @@ def road_measurement(
     road the lanes of its side, on a divided road its carriageway, on a one-way street its
     street); a slower vehicle, whose direction is not known, to the nearest lane of either
     direction. This removes the "every car in the opposite lane" mode of two-way roads for
-    moving cars. ``group`` (int, broadcastable to the positions, e.g. the vehicle of each
-    row) labels tight clusters of positions (one vehicle's particles) for the lane map's
+    moving cars. ``heading_deg`` (broadcastable, 0 = north, clockwise; NaN = unknown), when
+    given, is the direction of travel instead (e.g. the last one a vehicle knew before it
+    stopped). ``group`` (int, broadcastable to the positions, e.g. the vehicle of each row)
+    labels tight clusters of positions (one vehicle's particles) for the lane map's
     ``nearest_grouped``, which the direction of travel needs.
 
     The position ``x`` (mean ``x_m, y_m``, covariance ``P``) conditioned on its lateral
@@ -178,11 +195,11 @@ def road_measurement(
     variance ``v``, the mean moves by ``P n (m - d) / s^2`` and the covariance becomes
     ``P + P n n^T P (v - s^2) / s^4``. A position whose likelihood is at the floor is not
     conditioned (it is not in any lane; its weight says so). Lanes are those of the
-    vehicle's direction of travel when it is known (:func:`road_log_likelihood`).
+    vehicle's direction of travel when it is known (see above).
     """
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
-    q = _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps, heading_tol_deg, max_dist_m)
+    q = _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps, heading_tol_deg, max_dist_m, heading_deg)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
     normal = np.stack([-np.cos(h), np.sin(h)], axis=-1)  # left of the lane direction
@@ -198,4 +215,4 @@ def road_measurement(
     use = lik > floor
     gain = np.where(use, (m - d) / s2, 0.0)
     shift = pn * gain[..., None]
-    return RoadMeasurement(np.log(np.maximum(lik, floor)), shift, normal, np.where(use, ratio, 1.0), s, gain)
+    return RoadMeasurement(np.log(np.maximum(lik, floor)), shift, normal, np.where(use, ratio, 1.0), s, gain, lane)

@@ -39,6 +39,7 @@ like :class:`icl_sumo.estimation.rbpf_exact.ExactRbpf`; seeded runs are bit-repr
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
@@ -76,7 +77,12 @@ class FixInput:
         for the direction-of-travel test of the road likelihood.
     vehicle_key: ``[V]`` uint64 a key per vehicle that stays the same from epoch to epoch
         (a hash of its id), so that a filter finds its members' road-conditioned states
-        again; None = the row index (a fixed set of vehicles).
+        again; None = the row index (only for a fixed set of vehicles: road conditioning
+        refuses it when the set changes).
+    heading_deg: ``[V]`` optional direction of travel (0 = north, clockwise; NaN =
+        unknown) for the lane query; without it the direction is that of ``vel_mps`` when
+        the vehicle is fast enough. The runner gives each vehicle the last direction it
+        knew, so a car queued after driving keeps its direction.
     """
 
     prn: np.ndarray
@@ -87,6 +93,7 @@ class FixInput:
     resid_nu_m: np.ndarray | None = None
     vel_mps: np.ndarray | None = None
     vehicle_key: np.ndarray | None = None
+    heading_deg: np.ndarray | None = None
 
     @property
     def keys(self) -> np.ndarray:
@@ -111,6 +118,7 @@ class FixInput:
             None if self.resid_nu_m is None else np.asarray(self.resid_nu_m)[idx],
             None if self.vel_mps is None else np.asarray(self.vel_mps)[idx],
             self.keys[idx],
+            None if self.heading_deg is None else np.asarray(self.heading_deg)[idx],
         )
 
 
@@ -260,25 +268,84 @@ class PairStates:
     key: ``[K]`` uint64 member keys; mu: ``[K, P, 2]`` per particle the estimate of the
     member's fix error (its position under particle p is ``xy_i - G_i C_p - mu[p]``) [m];
     cov: ``[K, 2, 2]`` its covariance, shared by the pair's particles (the fast form's
-    shared gain) [m^2].
+    shared gain) [m^2]; log_z: ``[K, P]`` for a member that stood still at its last update,
+    the log road likelihood of that update (the denominator of its next likelihood ratio),
+    else 0; standing: ``[K]`` bool, the member stands still (stored: stood at its last
+    update; its ``mu, cov`` are then the unconditioned parent); t_s: ``[K]`` time of the
+    pair's last update (the bank's clock) [s]; sats: ``[K]`` uint64 bit mask of the
+    member's satellites then (a change renews its fix error).
     """
 
     key: np.ndarray
     mu: np.ndarray
     cov: np.ndarray
+    log_z: np.ndarray
+    standing: np.ndarray
+    t_s: np.ndarray
+    sats: np.ndarray
 
     def take(self, idx: np.ndarray) -> "PairStates":
-        return PairStates(self.key[idx], self.mu[idx], self.cov[idx])
+        return PairStates(self.key[idx], self.mu[idx], self.cov[idx], self.log_z[idx], self.standing[idx],
+                          self.t_s[idx], self.sats[idx])
+
+    @staticmethod
+    def empty(n_particles: int) -> "PairStates":
+        return PairStates(np.zeros(0, np.uint64), np.zeros((0, n_particles, 2)), np.zeros((0, 2, 2)),
+                          np.zeros((0, n_particles)), np.zeros(0, bool), np.zeros(0), np.zeros(0, np.uint64))
+
+    @staticmethod
+    def concat(a: "PairStates", b: "PairStates") -> "PairStates":
+        return PairStates(*(np.concatenate([x, y]) for x, y in zip(
+            (a.key, a.mu, a.cov, a.log_z, a.standing, a.t_s, a.sats),
+            (b.key, b.mu, b.cov, b.log_z, b.standing, b.t_s, b.sats))))
+
+
+def _pair_hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """``[K]`` uint64 hash of (filter row, member key) pairs, for sorted lookups (equality
+    of row and key is checked after the lookup, so a collision cannot mix pairs up)."""
+    with np.errstate(over="ignore"):
+        return np.asarray(keys, np.uint64) ^ (np.asarray(rows, np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15))
+
+
+def _lookup_pairs(rows_a, keys_a, rows_q, keys_q) -> np.ndarray:
+    """For each query pair ``(rows_q[Q], keys_q[Q])`` the index of the same pair in
+    ``(rows_a[A], keys_a[A])``, or -1."""
+    out = np.full(len(rows_q), -1, dtype=np.int64)
+    if len(rows_a) == 0 or len(rows_q) == 0:
+        return out
+    ha = _pair_hash(rows_a, keys_a)
+    order = np.argsort(ha, kind="stable")
+    hs = ha[order]
+    hq = _pair_hash(rows_q, keys_q)
+    pos = np.minimum(np.searchsorted(hs, hq), len(hs) - 1)
+    cand = order[pos]
+    ok = (hs[pos] == hq) & (np.asarray(rows_a)[cand] == np.asarray(rows_q)) & (np.asarray(keys_a)[cand] == np.asarray(keys_q))
+    out[ok] = cand[ok]
+    return out
+
+
+def satellite_mask(fix: "FixInput") -> np.ndarray:
+    """``[V]`` uint64 bit mask of each vehicle's satellites (the non-zero columns of its
+    bias-to-position map; bit ``prn % 64``)."""
+    g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))
+    used = np.any(g != 0.0, axis=1)  # [V, S]
+    bits = np.left_shift(np.uint64(1), (np.asarray(fix.prn, np.int64) % 64).astype(np.uint64))  # [S]
+    return np.bitwise_or.reduce(np.where(used, bits[None, :], np.uint64(0)), axis=1) if used.shape[1] else \
+        np.zeros(used.shape[0], np.uint64)
 
 
 def _reorder_states(states: "PairStates", pair_filter: np.ndarray, rows: np.ndarray, anc: np.ndarray) -> None:
     """In place: pairs of filter ``rows[r]`` take their particles' states from ancestors
     ``anc[r, P]``."""
-    pos = np.full(int(max(rows.max(), pair_filter.max())) + 1 if len(rows) else 0, -1, dtype=int)
+    if len(rows) == 0 or len(pair_filter) == 0:
+        return
+    pos = np.full(int(max(rows.max(), pair_filter.max())) + 1, -1, dtype=int)
     pos[rows] = np.arange(len(rows))
     k = np.flatnonzero(pos[pair_filter] >= 0)
     if k.size:
-        states.mu[k] = np.take_along_axis(states.mu[k], anc[pos[pair_filter[k]]][:, :, None], axis=1)
+        a = anc[pos[pair_filter[k]]]
+        states.mu[k] = np.take_along_axis(states.mu[k], a[:, :, None], axis=1)
+        states.log_z[k] = np.take_along_axis(states.log_z[k], a, axis=1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -329,17 +396,18 @@ class FastRbpfBank:
         self._index: dict[Hashable, int] = {}
         self._fresh = np.zeros(0, dtype=bool)  # rows started from the prior, not yet updated
         self._dt_s = 0.0  # of the last predict
-        # road conditioning: per stored (filter, member) pair the members' fix-error
-        # estimate per particle and its covariance (shared by the pair's particles)
-        self._stored_row = np.zeros(0, dtype=int)  # [F] row under which a filter's pairs are stored (-1: none)
-        self._pair_row = np.zeros(0, dtype=int)  # [K'] stored pairs: filter row ...
-        self._pair_key = np.zeros(0, dtype=np.uint64)  # ... and member key
-        self._err_mu = np.zeros((0, self.n_particles, 2))  # [K', P, 2] m
-        self._err_cov = np.zeros((0, 2, 2))  # [K', 2, 2] m^2
+        self._t_s = 0.0  # the bank's clock: the sum of its predictions' dt [s]
+        # road conditioning: the stored (filter, member) pairs (filter rows in the current
+        # numbering: set_filters carries them over), with the members' fix-error estimate
+        # per particle and its covariance (shared by the pair's particles); pairs missing
+        # from an update stay for estimation.state_memory_s
+        self._stored_row = np.zeros(0, dtype=int)  # [K'] filter row of each stored pair
+        self._stored = PairStates.empty(self.n_particles)
+        self._n_keyless = -1  # vehicles of the last keyless fix input (their row index is their key)
         self.last_pairs: tuple[np.ndarray, np.ndarray] | None = None  # the last update's pair estimates
-        self.fit = np.zeros(0)  # [F] the last update's log marginal likelihood per member
-        self._rise_cols = np.zeros(0, dtype=bool)  # [S] columns drawn from the prior at a rise, not yet conditioned
-        self._rise_rows = np.zeros(0, dtype=bool)  # [F] filters that hold such columns
+        self.fit = np.zeros(0)  # [F] the last update's log road likelihood per member (recovery trigger)
+        self._ambiguous = np.zeros(0, dtype=bool)  # [K] the last update's pairs matched to both directions
+        self._rise_wait = np.zeros((0, 0), dtype=bool)  # [F, S] columns drawn from the prior at a rise, not yet conditioned
         self.bursts = 0  # recovery bursts so far (filters whose fit collapsed)
         self._low_fit = np.zeros(0, dtype=int)  # [F] consecutive updates with a collapsed fit
 
@@ -372,15 +440,13 @@ class FastRbpfBank:
         f, p = self.bias_m.shape[:2]
         out = np.empty((f, p, len(prn)))
         out[:, :, ~new] = self.bias_m[:, :, src[~new]]
+        wait = np.zeros((f, len(prn)), dtype=bool)
+        if self._rise_wait.shape == (f, len(self.prn)):
+            wait[:, ~new] = self._rise_wait[:, src[~new]]  # still waiting from an earlier rise
         if new.any():
             out[:, :, new] = self.config.prior_sigma_m * self.rng.standard_normal((f, p, int(new.sum())))
-            risen = np.zeros(len(prn), bool)
-            if len(self._rise_cols) == len(self.prn):
-                risen[~new] = self._rise_cols[src[~new]]  # still waiting from an earlier rise
-            self._rise_cols = risen | new
-            self._rise_rows = np.ones(f, bool)
-        elif self._rise_cols.size:
-            self._rise_cols = self._rise_cols[src]
+            wait[:, new] = True
+        self._rise_wait = wait
         self.bias_m = out
         self.prn = prn
 
@@ -415,19 +481,31 @@ class FastRbpfBank:
         fresh = np.zeros(len(keys), dtype=bool)
         fresh[old] = self._fresh[par[old]] if len(self._fresh) else False
         fresh[~old] = True
-        stored = np.full(len(keys), -1, dtype=int)
-        if len(self._stored_row):
-            stored[old] = self._stored_row[par[old]]
-        rise = np.zeros(len(keys), dtype=bool)
-        if len(self._rise_rows) == self.n_filters:
-            rise[old] = self._rise_rows[par[old]]
-        self._rise_rows = rise
+        wait = np.zeros((len(keys), s), dtype=bool)  # a fresh filter's columns are all prior draws alike
+        if self._rise_wait.shape == (self.n_filters, s):
+            wait[old] = self._rise_wait[par[old]]
+        self._rise_wait = wait
+        self._carry_stored(par)
         self.keys = keys
         self._index = {k: i for i, k in enumerate(keys)}
         self.bias_m = bias
         self.log_w = log_w
         self._fresh = fresh
-        self._stored_row = stored
+
+    def _carry_stored(self, par: np.ndarray) -> None:
+        """Renumber the stored pairs for the new filters ``par[F_new]`` (their parent rows):
+        a pair follows its filter to every new filter copied from it (a split gives it to
+        each); pairs of filters without a successor are dropped."""
+        if len(self._stored_row) == 0:
+            return
+        order = np.argsort(par, kind="stable")
+        ps = par[order]
+        lo = np.searchsorted(ps, self._stored_row, side="left")
+        cnt = np.searchsorted(ps, self._stored_row, side="right") - lo
+        src = np.repeat(np.arange(len(self._stored_row)), cnt)
+        within = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        self._stored_row = order[np.repeat(lo, cnt) + within]
+        self._stored = self._stored.take(src)
 
     # -- filter steps ---------------------------------------------------------------------
     def predict(self, dt_s: float) -> None:
@@ -439,6 +517,7 @@ class FastRbpfBank:
         """
         self.bias_m = predict_bias(self.bias_m, dt_s, self.config, self.rng)
         self._dt_s = max(float(dt_s), 0.0)
+        self._t_s += self._dt_s
 
     def pair_log_likelihood(self, pair_filter: np.ndarray, pair_vehicle: np.ndarray, fix: FixInput) -> np.ndarray:
         """Road log-likelihood of every (filter, member) pair and particle, ``[K, P]``.
@@ -525,9 +604,11 @@ class FastRbpfBank:
             starts = np.flatnonzero(np.r_[True, pf[1:] != pf[:-1]])
             rows = pf[starts]
             ll = np.zeros((f, self.n_particles))
-            if self._rise_cols.any() and fix.resid_a is not None and fix.resid_nu_m is not None:
-                self._condition_risen(pf, pv, starts, rows, fix)
-            if cfg.use_residual and fix.resid_a is not None and fix.resid_nu_m is not None:
+            has_res = fix.resid_a is not None and fix.resid_nu_m is not None
+            conditioned = np.zeros(f, dtype=bool)  # rows whose rising columns were drawn given the residuals now
+            if cfg.rising_satellite_draw == "conditional" and has_res and self._rise_wait[rows].any():
+                conditioned = self._condition_risen(pf, pv, starts, rows, fix)
+            if cfg.use_residual and has_res:
                 a_i = np.asarray(fix.resid_a, float)[pv]  # [K, S, S]
                 b_i = np.einsum("kst,kt->ks", a_i, np.asarray(fix.resid_nu_m, float)[pv])
                 a_f = np.add.reduceat(a_i, starts, axis=0)  # [R, S, S]
@@ -536,99 +617,186 @@ class FastRbpfBank:
                 if fresh.any():  # new filters: draw from prior x residual likelihood instead
                     fr = rows[fresh]
                     self.bias_m[fr] = condition_prior(self.bias_m[fr], cfg.prior_sigma_m, a_f[fresh], b_f[fresh])
-                rows_r, a_f, b_f = rows[~fresh], a_f[~fresh], b_f[~fresh]
+                    self._rise_wait[fr] = False
+                # rows drawn from prior x residuals now (fresh, or a rising column) are not
+                # weighted by the same residuals again
+                weigh = ~fresh & ~conditioned[rows]
+                rows_r, a_f, b_f = rows[weigh], a_f[weigh], b_f[weigh]
                 c = self.bias_m[rows_r]  # [R, P, S]
                 quad = np.einsum("rps,rps->rp", c @ a_f, c)
                 ll[rows_r] += -0.5 * quad + np.einsum("rps,rs->rp", c, b_f)
             self._fresh[rows] = False
             gc = self._pair_shift(pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
             cov_fix = np.asarray(fix.cov_xy_m2, float)[pv]
+            unknown = self._heading_unknown(pv, fix)  # [K] matched to the lanes of both directions
             if conditioning:
                 if states is None:
                     states = self.pair_states(pf, pv, fix)
                 meas = self._road(pf, pv, fix, gc + states.mu, states.cov)
-                ll[rows] += np.add.reduceat(meas.log_lik, starts, axis=0)
-                self._note_fit(ll, rows, starts, pf.size)
+                # a member standing still since its last update: the ratio to that update's
+                # likelihood (log_z), a moving one: a new factor (log_z = 0)
+                ll[rows] += np.add.reduceat(meas.log_lik - states.log_z, starts, axis=0)
+                self._note_fit(np.add.reduceat(meas.log_lik, starts, axis=0), rows, starts, pf.size)
                 self.log_w = normalise_log_weights(self.log_w + ll)
                 w = np.exp(self.log_w)[pf]  # [K, P] posterior weights of each pair's filter
                 mu = states.mu - meas.shift_m
                 coef = w * (meas.var_ratio - 1.0) / meas.sigma_m**2
                 nbar = np.einsum("kp,kpi,kpj->kij", coef, meas.normal, meas.normal)
                 cov = states.cov + states.cov @ nbar @ states.cov
-                states = PairStates(states.key, mu, 0.5 * (cov + np.swapaxes(cov, 1, 2)))
-                self._store(pf, states)
+                cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+                post = dataclasses.replace(states, mu=mu, cov=cov)
+                # stored: a standing member's parent (unconditioned, with this update's
+                # likelihood for the next ratio), a moving member's conditioned state
+                st = states.standing
+                self._store(pf, dataclasses.replace(
+                    states, mu=np.where(st[:, None, None], states.mu, mu), cov=np.where(st[:, None, None], states.cov, cov),
+                    log_z=np.where(st[:, None], meas.log_lik, 0.0)))
+                if meas.lane is not None and hasattr(self.lane_map, "oneway"):
+                    one = np.asarray(self.lane_map.oneway, bool)
+                    lane = np.asarray(meas.lane)
+                    oneway = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
+                    unknown &= ~oneway  # a one-way street has one direction to match
             else:
                 if cfg.use_road:
                     lp = self.pair_log_likelihood(pf, pv, fix)
                     ll[rows] += np.add.reduceat(lp, starts, axis=0)
-                self._note_fit(ll, rows, starts, pf.size)
+                    self._note_fit(np.add.reduceat(lp, starts, axis=0), rows, starts, pf.size)
+                else:
+                    self.fit = np.full(f, np.nan)
                 self.log_w = normalise_log_weights(self.log_w + ll)
                 w = np.exp(self.log_w)[pf]
-                states = PairStates(fix.keys[pv], np.zeros_like(gc), cov_fix)
-            self.last_pairs = self._pair_estimates(order, w, gc, states)
+                k = pf.size
+                post = PairStates(fix.keys[pv], np.zeros_like(gc), cov_fix, np.zeros((k, self.n_particles)),
+                                  np.zeros(k, bool), np.full(k, self._t_s), np.zeros(k, np.uint64))
+            inv = np.empty_like(order)
+            inv[order] = np.arange(order.size)
+            self._ambiguous = unknown[inv]
+            self.last_pairs = self._pair_estimates(order, w, gc, post)
         return effective_sample_size(self.log_w)
 
-    def _condition_risen(self, pf, pv, starts, rows, fix: FixInput) -> None:
-        """The columns of satellites that rose since the last update, in the filters of this
-        update, redrawn from their conditional given each particle's other columns and the
-        members' residuals (:func:`condition_new_columns`)."""
-        cols = self._rise_cols
-        take = self._rise_rows[rows]
-        if take.any():
-            a_i = np.asarray(fix.resid_a, float)[pv]
-            b_i = np.einsum("kst,kt->ks", a_i, np.asarray(fix.resid_nu_m, float)[pv])
-            a_f = np.add.reduceat(a_i, starts, axis=0)[take]
-            b_f = np.add.reduceat(b_i, starts, axis=0)[take]
-            r = rows[take]
-            self.bias_m[r] = condition_new_columns(self.bias_m[r], cols, self.config.prior_sigma_m, a_f, b_f)
-            self._rise_rows[r] = False
-        if not self._rise_rows.any():
-            self._rise_cols = np.zeros(len(self.prn), dtype=bool)
+    def _heading_unknown(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:
+        """``[K]`` members whose direction of travel is unknown (matched to the lanes of both
+        directions): no heading given and not fast enough, or the heading not used."""
+        cfg = self.config
+        if not cfg.use_heading:
+            return np.ones(pv.size, bool)
+        if fix.heading_deg is not None:
+            return ~np.isfinite(np.asarray(fix.heading_deg, float)[pv])
+        if fix.vel_mps is None:
+            return np.ones(pv.size, bool)
+        vel = np.nan_to_num(np.asarray(fix.vel_mps, float))[pv]
+        return np.hypot(vel[:, 0], vel[:, 1]) <= cfg.heading_min_speed_mps
 
-    def _note_fit(self, ll: np.ndarray, rows: np.ndarray, starts: np.ndarray, n_pairs: int) -> None:
-        """``self.fit[F]``: per member, the log of the update's marginal likelihood
-        ``sum_p w_p L_p`` (how well the filter's particles explain its members now); NaN
-        for filters without members this update."""
+    def _pair_heading(self, pv: np.ndarray, fix: FixInput) -> np.ndarray | None:
+        """``[K, 1]`` the direction of travel of the members (NaN: unknown), or None (then
+        the lane query takes it from the velocity, or does not use it)."""
+        if not self.config.use_heading or fix.heading_deg is None:
+            return None
+        return np.asarray(fix.heading_deg, float)[pv][:, None]
+
+    def _condition_risen(self, pf, pv, starts, rows, fix: FixInput) -> np.ndarray:
+        """The columns of satellites that rose since a filter's last update redrawn from
+        their conditional given each particle's other columns and the members' residuals
+        (:func:`condition_new_columns`), per filter of this update for the columns it
+        still holds as prior draws. Returns the mask ``[F]`` of the filters redrawn."""
+        done = np.zeros(self.n_filters, dtype=bool)
+        wait = self._rise_wait[rows]  # [R, S]
+        take = wait.any(axis=1)
+        if not take.any():
+            return done
+        a_i = np.asarray(fix.resid_a, float)[pv]
+        b_i = np.einsum("kst,kt->ks", a_i, np.asarray(fix.resid_nu_m, float)[pv])
+        a_f = np.add.reduceat(a_i, starts, axis=0)
+        b_f = np.add.reduceat(b_i, starts, axis=0)
+        patterns, which = np.unique(wait[take], axis=0, return_inverse=True)
+        which = np.asarray(which).ravel()
+        idx = np.flatnonzero(take)
+        for j, cols in enumerate(patterns):  # usually one pattern: the satellites that rose together
+            sel = idx[which == j]
+            r = rows[sel]
+            self.bias_m[r] = condition_new_columns(self.bias_m[r], cols, self.config.prior_sigma_m, a_f[sel], b_f[sel])
+            self._rise_wait[r] = False
+            done[r] = True
+        return done
+
+    def _note_fit(self, road_ll: np.ndarray, rows: np.ndarray, starts: np.ndarray, n_pairs: int) -> None:
+        """``self.fit[F]``: per member, the log of the update's road likelihood under the
+        filter's particles, ``log sum_p w_p L_p`` with ``L_p`` the product of the members'
+        road likelihoods now (how well the particles put the members on their lanes,
+        whatever was counted before); NaN for filters without members this update.
+        ``road_ll[R, P]``: the members' summed log road likelihoods of the filters ``rows``."""
         members = np.diff(np.r_[starts, n_pairs])
         fit = np.full(self.n_filters, np.nan)
-        fit[rows] = logsumexp(self.log_w[rows] + ll[rows], axis=1) / members
+        fit[rows] = logsumexp(self.log_w[rows] + road_ll, axis=1) / members
         self.fit = fit
 
     # -- the members' road-conditioned fix errors ------------------------------------------
+    def _standing(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:
+        """``[K]`` members that stand still: their receiver's speed below
+        ``estimation.standing_speed_mps`` (unknown speed: not standing)."""
+        if fix.vel_mps is None:
+            return np.zeros(len(pv), bool)
+        vel = np.asarray(fix.vel_mps, float)[pv]
+        with np.errstate(invalid="ignore"):
+            return np.hypot(vel[:, 0], vel[:, 1]) < self.config.standing_speed_mps
+
     def pair_states(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput) -> "PairStates":
-        """The fix-error states of pairs ``(pf[K], pv[K])`` predicted to now: a pair that was
-        stored (same filter, or the filter it was copied from, and the same member) has its
-        states decay as the fix error decorrelates (``rho = exp(-dt / fix_error_tau_s)``
-        over the time of the last :meth:`predict`): ``mu <- rho mu``, ``cov <- rho^2 cov +
-        (1 - rho^2) R`` with ``R`` the fix's own covariance; a new pair starts at ``mu = 0``,
-        ``cov = R``."""
+        """The fix-error states of pairs ``(pf[K], pv[K])`` predicted to now.
+
+        A stored pair (same filter, or the filter it was copied from, and the same member;
+        kept for ``state_memory_s`` when the member missed updates) has its state decay as
+        the fix error decorrelates over the time since its last update (``rho = exp(-dt /
+        fix_error_tau_s)``; ``rho = 0`` when the member's satellites changed, which renews
+        its fix error): ``mu <- rho mu``, ``cov <- rho^2 cov + (1 - rho^2) R`` with ``R``
+        the fix's own covariance (``fix_cov_scale`` times the reported one, floored at
+        ``min_cross_sigma_m``). A new pair starts at ``mu = 0``, ``cov = R``. A member that
+        stood still at its last update keeps the log-likelihood of that update (``log_z``)
+        for the ratio of its next one.
+        """
         cfg = self.config
         pf = np.asarray(pf, int)
-        key = fix.keys[np.asarray(pv, int)]
+        pv = np.asarray(pv, int)
+        if fix.vehicle_key is None and len(self._stored_row) and fix.n_vehicles != self._n_keyless:
+            raise IclError("road conditioning keeps per-vehicle states between updates: pass FixInput.vehicle_key "
+                           "(a stable key per vehicle) when the vehicles change; fix: fix_input_from_receiver(..., "
+                           "vehicle_key=...)")
+        self._n_keyless = fix.n_vehicles
+        key = fix.keys[pv]
+        k, p = pf.size, self.n_particles
         r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv], cfg.min_cross_sigma_m)
-        mu = np.zeros((pf.size, self.n_particles, 2))
+        sats = satellite_mask(fix)[pv]
+        mu = np.zeros((k, p, 2))
         cov = r_cov.copy()
-        if self._pair_row.size and len(self._stored_row):
-            lookup = {(int(r), int(k)): i for i, (r, k) in enumerate(zip(self._pair_row.tolist(), self._pair_key.tolist()))}
-            sr = self._stored_row[pf]
-            src = np.fromiter((lookup.get((int(r), int(k)), -1) for r, k in zip(sr.tolist(), key.tolist())),
-                              dtype=int, count=pf.size)
-            has = src >= 0
-            mu[has] = self._err_mu[src[has]]
-            cov[has] = self._err_cov[src[has]]
-        tau = cfg.fix_error_tau_s
-        rho = float(np.exp(-self._dt_s / tau)) if tau > 0 else 0.0
-        mu *= rho
-        cov = rho * rho * cov + (1.0 - rho * rho) * r_cov
-        return PairStates(key, mu, cov)
+        log_z = np.zeros((k, p))
+        rho = np.zeros(k)
+        st = self._stored
+        src = _lookup_pairs(self._stored_row, st.key, pf, key)
+        has = src >= 0
+        if has.any():
+            has[has] = self._t_s - st.t_s[src[has]] <= cfg.state_memory_s
+            s_ = src[has]
+            age = self._t_s - st.t_s[s_]
+            mu[has] = st.mu[s_]
+            cov[has] = st.cov[s_]
+            log_z[has] = np.where(st.standing[s_][:, None], st.log_z[s_], 0.0)
+            tau = cfg.fix_error_tau_s
+            r = np.exp(-age / tau) if tau > 0 else np.zeros(age.size)
+            rho[has] = np.where(st.sats[s_] == sats[has], r, 0.0)
+        mu *= rho[:, None, None]
+        cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
+        return PairStates(key, mu, cov, log_z, self._standing(pv, fix), np.full(k, self._t_s), sats)
 
     def _store(self, pf: np.ndarray, states: "PairStates") -> None:
-        """Keep this update's pair states (filters without members keep none)."""
-        self._pair_row = np.asarray(pf, int).copy()
-        self._pair_key = states.key.copy()
-        self._err_mu = states.mu
-        self._err_cov = states.cov
-        self._stored_row = np.arange(self.n_filters)
+        """Keep this update's pair states, and the stored pairs that missed it for up to
+        ``state_memory_s`` (filters without members keep theirs too)."""
+        pf = np.asarray(pf, int)
+        old_row, old = self._stored_row, self._stored
+        keep = np.zeros(len(old_row), bool)
+        if len(old_row):
+            keep = (_lookup_pairs(pf, states.key, old_row, old.key) < 0) & (
+                self._t_s - old.t_s <= self.config.state_memory_s)
+        self._stored_row = np.concatenate([pf, old_row[keep]])
+        self._stored = PairStates.concat(states, old.take(np.flatnonzero(keep)))
 
     def _road(self, pf, pv, fix: FixInput, dev: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
         """The road measurement of every pair's particle positions ``xy_i - dev[K, P, 2]``
@@ -642,11 +810,11 @@ class FastRbpfBank:
             vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv[o]][:, None, :])
         cov = np.asarray(cov_m2, float)[o][:, None, :, :]
         m = road_measurement(self.lane_map, xy[..., 0], xy[..., 1], cov, vel_mps=vel, group=pv[o][:, None],
+                             heading_deg=self._pair_heading(pv[o], fix),
                              **{**road_settings(cfg), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
         inv = np.empty_like(o)
         inv[o] = np.arange(o.size)
-        return RoadMeasurement(m.log_lik[inv], m.shift_m[inv], m.normal[inv], m.var_ratio[inv], m.sigma_m[inv],
-                               m.gain_per_m[inv])
+        return m.take(inv)
 
     def _pair_estimates(self, order, w, gc, states: "PairStates") -> tuple[np.ndarray, np.ndarray]:
         """``(error_m[K, 2], cov_m2[K, 2, 2])`` of the pairs in the caller's order."""
@@ -681,9 +849,7 @@ class FastRbpfBank:
             idx = systematic_resample(self.log_w[rows], self.rng.random(len(rows)))
             self.bias_m[rows] = np.take_along_axis(self.bias_m[rows], idx[:, :, None], axis=1)
             self.log_w[rows] = -np.log(p)
-            if self._pair_row.size:
-                stored = PairStates(self._pair_key, self._err_mu, self._err_cov)
-                _reorder_states(stored, self._stored_row[self._pair_row], rows, idx)
+            _reorder_states(self._stored, self._stored_row, rows, idx)
         return mask
 
     def fuse(self, dest_row, src_row, count, states=None, pair_filter=None) -> None:
@@ -734,6 +900,7 @@ class FastRbpfBank:
                 if miss.any():
                     own[r_i, miss] = systematic_indices(self.log_w[d], int(miss.sum()), u_own[r_i])
             _reorder_states(states, np.asarray(pair_filter, int), rows, own)
+            _reorder_states(self._stored, self._stored_row, rows, own)  # and the members that missed this update
         self.bias_m = new
         self.log_w[rows] = -np.log(p)
         self._fresh[rows] = False
@@ -765,8 +932,8 @@ class FastRbpfBank:
     def inject(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray:
         """Recovery from a wrong or lost mode (sensor resetting, Lenser & Veloso 2000, with a
         mixture proposal): in every filter with members, ``recovery_fraction`` times the
-        share of its members whose direction of travel is unknown (standing: matched to the
-        lanes of both directions) of its particles, those with the lowest weights, are
+        share of its members whose direction of travel is unknown (standing since they
+        appeared, on a road of two directions: matched to the lanes of both) of its particles, those with the lowest weights, are
         replaced by draws around its own particles,
         shifted in the position domain: ``C' = C_a + G+ d``, ``a`` drawn by weight, ``d ~
         N(0, recovery_sigma_m^2 I_2)``, ``G+`` the minimum-norm inverse of the members'
@@ -792,12 +959,14 @@ class FastRbpfBank:
         self._low_fit[burst] = 0
         self.bursts += int(burst.sum())
         # the lane-level ambiguity the steady redraws guard against is that of members whose
-        # direction is unknown (standing, or heading not used): a moving member is matched to
-        # the lanes of its own direction only, which rules the opposite-lane modes out
-        unknown = np.ones(pf.size)
-        if cfg.use_heading and fix.vel_mps is not None:
-            vel = np.nan_to_num(np.asarray(fix.vel_mps, float))[pv]
-            unknown = (np.hypot(vel[:, 0], vel[:, 1]) <= cfg.heading_min_speed_mps).astype(float)
+        # direction is unknown (standing since they appeared, or heading not used) on a road
+        # of two directions: a member of known direction is matched to the lanes of its own
+        # direction only, which rules the opposite-lane modes out (the last update's pairs,
+        # when they are the ones given)
+        if len(self._ambiguous) == pf.size:
+            unknown = self._ambiguous.astype(float)
+        else:
+            unknown = self._heading_unknown(pv, fix).astype(float)
         share = np.zeros(f)
         share[rows] = (np.bincount(pf, weights=unknown, minlength=f) / np.maximum(np.bincount(pf, minlength=f), 1))[rows]
         frac = np.where(burst, cfg.recovery_burst_fraction, cfg.recovery_fraction * share)
@@ -827,9 +996,10 @@ class FastRbpfBank:
             self.bias_m[j, slots] = self.bias_m[j, anc] + shift
             mean_w = logsumexp(self.log_w[j]) - np.log(p)
             self.log_w[j, slots] = mean_w
-            if self._pair_row.size:
-                k = np.flatnonzero(self._pair_row == j)
-                self._err_mu[k[:, None], slots[None, :]] = self._err_mu[k[:, None], anc[None, :]]
+            k = np.flatnonzero(self._stored_row == j)
+            if k.size:  # the new particles take their ancestors' member states
+                self._stored.mu[k[:, None], slots[None, :]] = self._stored.mu[k[:, None], anc[None, :]]
+                self._stored.log_z[k[:, None], slots[None, :]] = self._stored.log_z[k[:, None], anc[None, :]]
         self.log_w[todo] = normalise_log_weights(self.log_w[todo])
         return burst
 
@@ -858,6 +1028,7 @@ def fix_input_from_receiver(
     sigma_m=None,
     valid=None,
     vehicle_key=None,
+    heading_deg=None,
 ) -> FixInput:
     """A :class:`FixInput` from a :class:`icl_sumo.gnss.receiver.ReceiverFix`.
 
@@ -865,8 +1036,8 @@ def fix_input_from_receiver(
     residual likelihood terms: the pre-fit residual and geometry at each vehicle's fix
     (one :func:`~icl_sumo.gnss.solution.kf_update` at the fix, used only for its
     ``innovation_m`` and ``h``), and ``A_i`` from :func:`residual_information`.
-    Without them the fast filter uses the road likelihood only. ``vehicle_key[V]``: the
-    vehicles' keys (:attr:`FixInput.vehicle_key`).
+    Without them the fast filter uses the road likelihood only. ``vehicle_key[V]``,
+    ``heading_deg[V]``: :attr:`FixInput.vehicle_key`, :attr:`FixInput.heading_deg`.
     """
     xy = np.asarray(fix.xy_m, float)
     g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))
@@ -874,7 +1045,7 @@ def fix_input_from_receiver(
     vel = None if vel is None else np.asarray(vel, float)
     if pr_m is None or sat_ecef_m is None or frame is None:
         return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, vel_mps=vel,
-                        vehicle_key=vehicle_key)
+                        vehicle_key=vehicle_key, heading_deg=heading_deg)
 
     pr = np.atleast_2d(np.asarray(pr_m, float))
     v, s = pr.shape
@@ -888,5 +1059,5 @@ def fix_input_from_receiver(
     a = residual_information(up.h[..., [IX, IY, IB]], sig, ok)
     a[~good] = 0.0
     nu = np.where(ok & good[:, None], up.innovation_m, 0.0)
-    return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, a, nu, vel, vehicle_key)
+    return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, a, nu, vel, vehicle_key, heading_deg)
 

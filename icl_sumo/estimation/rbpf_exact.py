@@ -208,8 +208,15 @@ class ExactRbpf:
         sat_ecef_m: np.ndarray,
         sigma_m: np.ndarray,
         valid: np.ndarray | None = None,
+        heading_deg: np.ndarray | None = None,
     ) -> ExactStep:
-        """The members' EKF updates, weights, estimate and resampling after :meth:`predict`."""
+        """The members' EKF updates, weights, estimate and resampling after :meth:`predict`.
+
+        ``heading_deg[V]``: the members' directions of travel for the lane query (NaN:
+        unknown; the fast filter's :attr:`FixInput.heading_deg`); None: from each member's
+        weighted-mean EKF velocity when faster than ``heading_min_speed_mps`` (one
+        direction per vehicle, as the grouped lane query takes it).
+        """
         cfg = self.config
         ids = list(vehicle_ids)
         prn = self.prn
@@ -264,11 +271,16 @@ class ExactRbpf:
         # conditioning) each member's EKF conditioned on being inside its lane
         if cfg.use_road and v:
             cxy = cov[:, :, [IX, IY]][:, :, :, [IX, IY]]
-            vel = mean[:, :, [IVX, IVY]] if cfg.use_heading else None
-            if vel is not None and (~kept).any():
-                vel = vel.copy()
-                vel[:, ~kept] = 0.0  # just started: velocity unknown
-            meas = road_measurement(self.lane_map, mean[:, :, IX], mean[:, :, IY], cxy, vel_mps=vel,
+            head = None
+            if cfg.use_heading:
+                if heading_deg is not None:
+                    head = np.asarray(heading_deg, float).reshape(v)
+                else:
+                    vel = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IVX, IVY]])
+                    fast = np.hypot(vel[:, 0], vel[:, 1]) > cfg.heading_min_speed_mps
+                    head = np.where(fast & kept, np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0, np.nan)
+                head = np.broadcast_to(head[None, :], (p, v))
+            meas = road_measurement(self.lane_map, mean[:, :, IX], mean[:, :, IY], cxy, heading_deg=head,
                                     group=np.arange(v)[None, :], **road_settings(cfg))
             ll += meas.log_lik.sum(axis=1)
             if cfg.road_conditioning:

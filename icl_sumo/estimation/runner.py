@@ -134,6 +134,7 @@ class MechanismRunner:
                 raise ConfigError(f"estimation.mechanisms: unknown {name!r}; allowed: raw, {', '.join(REGISTRY)}")
         self._epoch = 0
         self._keys: dict = {}  # vehicle id -> its key (a hash), the same every epoch
+        self._heading: dict = {}  # vehicle id -> (start of its current drive [s] or None, last direction driven [deg])
         self._last_prn: set = set()  # the satellites of the last update
 
     def _vehicle_keys(self, vehicle_ids) -> np.ndarray:
@@ -146,6 +147,40 @@ class MechanismRunner:
             keep = set(ids)
             self._keys = {k: h for k, h in self._keys.items() if k in keep}
         return np.array([self._keys[v] for v in ids], dtype=np.uint64)
+
+    #: A direction of travel is remembered once the vehicle has kept it this long above
+    #: the heading speed (so that a burst of velocity noise of a standing receiver is not).
+    HEADING_MEMORY_AFTER_S = 1.0
+
+    def _headings(self, t_s: float, vehicle_ids, vel_mps) -> np.ndarray | None:
+        """``[V]`` each vehicle's direction of travel (0 = north, clockwise; NaN: unknown):
+        that of its receiver's velocity when faster than ``estimation.heading_min_speed_mps``,
+        else the last one it drove in for at least :data:`HEADING_MEMORY_AFTER_S` (a car
+        stopped in a queue still faces its lane); unknown for a vehicle that has not driven
+        since it appeared. What the vehicle itself knows."""
+        if vel_mps is None:
+            return None
+        vel = np.asarray(vel_mps, float).reshape(-1, 2)
+        ids = [str(v) for v in vehicle_ids]
+        with np.errstate(invalid="ignore"):
+            moving = np.hypot(vel[:, 0], vel[:, 1]) > self.config.heading_min_speed_mps
+        now = np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0
+        out = np.empty(len(ids))
+        for i, v in enumerate(ids):
+            since, known = self._heading.get(v, (None, np.nan))
+            if moving[i]:
+                since = t_s if since is None else since
+                if t_s - since >= self.HEADING_MEMORY_AFTER_S - 1e-9:
+                    known = float(now[i])
+                out[i] = now[i]
+            else:
+                since = None
+                out[i] = known
+            self._heading[v] = (since, known)
+        if len(self._heading) > 4 * max(len(ids), 1000):
+            keep = set(ids)
+            self._heading = {k: h for k, h in self._heading.items() if k in keep}
+        return out
 
     def will_update(self) -> bool:
         """Whether the next :meth:`step` updates the filters (else they hold their estimates)."""
@@ -170,6 +205,7 @@ class MechanismRunner:
             sigma_m=obs.sigma_m,
             valid=obs.valid,
             vehicle_key=self._vehicle_keys(inputs.vehicle_ids),
+            heading_deg=self._headings(float(inputs.t_s), inputs.vehicle_ids, getattr(inputs.fix, "vel_mps", None)),
         )
         if update:
             self._last_prn = set(inputs.prn.tolist())

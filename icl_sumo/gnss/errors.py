@@ -133,7 +133,16 @@ class CommonErrorModel:
             klob = np.zeros(s)
         ion = scale * cfg.iono_residual_fraction * self._ion[prn] * klob
         trop = scale * cfg.tropo_zenith_sigma_m * self._trop * tropo_mapping(el_deg)
-        self.components_m = {"clock_orbit": clk, "iono": ion, "tropo": trop, "klobuchar": klob}
+        # the ionosphere whose change drives the code-carrier divergence of a smoothing
+        # receiver: the slant delay of the broadcast (Klobuchar) model, whose rate (elevation
+        # and time of day, mm/s) is that of the real ionosphere. The residual's own rate is
+        # left out: its first-order Gauss-Markov model is right over minutes (its RMS and
+        # correlation time) but rough at seconds (increments ~ sqrt(dt): cm/s, 3-30 times the
+        # rates of a quiet ionosphere), which would put metres of divergence into a 100 s
+        # filter. Not scaled by common_scale (that scales what the common errors do to the code).
+        div = (0.0 if cfg.zero_noise else 1.0) * klob
+        self.components_m = {"clock_orbit": clk, "iono": ion, "tropo": trop, "klobuchar": klob,
+                             "iono_divergence": div}
         self.gradient_m_per_m = scale * cfg.gradient_sigma_m_per_km * 1e-3 * self._grad[prn]
         return clk + ion + trop
 
@@ -141,7 +150,8 @@ class CommonErrorModel:
 class NonCommonErrorModel:
     """Non-common errors keyed by (vehicle id, PRN) and receiver clocks keyed by vehicle id.
 
-    ``step(t_s, vehicle_ids[V], prn[S], el_deg[S], iono_m[S])`` -> ``(noncommon_m[V,S],
+    ``step(t_s, vehicle_ids[V], prn[S], el_deg[S], iono_m[S])`` (``iono_m``: the slant ionospheric
+    delay whose change drives the code-carrier divergence of a smoothing receiver) -> ``(noncommon_m[V,S],
     clock_m[V], sigma_m[V,S])`` with ``sigma_m`` the 1-sigma of the non-common error (what a
     receiver assumes for its weights). Vehicles not passed are forgotten; a vehicle's clock,
     multipath and smoothing restart when it reappears.
@@ -176,6 +186,7 @@ class NonCommonErrorModel:
         # the epochs it has averaged (0 = not tracked)
         self._cmc = np.zeros((0, MAX_PRN + 1))
         self._n_avg = np.zeros((0, MAX_PRN + 1), dtype=np.int64)
+        self._n_trk = np.zeros((0, MAX_PRN + 1), dtype=np.int64)  # epochs tracked (uncapped)
 
     def smoothing_epochs(self) -> int:
         """The Hatch filter's window in epochs (1: no smoothing)."""
@@ -231,11 +242,15 @@ class NonCommonErrorModel:
         m = self.smoothing_epochs()
         cmc = np.zeros((v, MAX_PRN + 1))
         n_avg = np.zeros((v, MAX_PRN + 1), dtype=np.int64)
+        n_trk = np.zeros((v, MAX_PRN + 1), dtype=np.int64)
         if m > 1:
             if np.any(have):
                 cmc[have] = self._cmc[rows[have]]
                 n_avg[have] = self._n_avg[rows[have]]
+                n_trk[have] = self._n_trk[rows[have]]
             n_avg[:, ~keep] = 0  # satellites no longer tracked restart their smoothing
+            n_trk[:, ~keep] = 0
+            n_trk[:, prn] += 1
             iono = np.zeros(s) if iono_m is None else (0.0 if cfg.zero_noise else 1.0) * np.asarray(iono_m, float)
             eps = scale * f * cfg.phase_noise_sigma_m * keyed_normals(
                 id_hash, int(round(float(t_s) * 1000.0)), 2 * (MAX_PRN + 1) + 2 + prn)  # [V, S]
@@ -245,8 +260,12 @@ class NonCommonErrorModel:
             cmc[:, prn] = d
             n_avg[:, prn] = n
             err = d - 2.0 * iono[None, :] + eps
-        # assumed sigma (weights): the modelled one, floored at 1 cm so weights stay finite
-        sigma = np.broadcast_to(f * max(self._sigma_m(m), 0.01), (v, s)).copy()
+        # assumed sigma (weights): the modelled one of each satellite's smoothing so far,
+        # floored at 1 cm so weights stay finite
+        if m > 1:
+            sigma = f * np.maximum(self._sigma_m(m, n_trk[:, prn]), 0.01)
+        else:
+            sigma = np.broadcast_to(f * max(float(self._sigma_m(1)), 0.01), (v, s)).copy()
 
         self._index = {i: k for k, i in enumerate(ids)}
         self._id_hash = id_hash
@@ -255,18 +274,36 @@ class NonCommonErrorModel:
         self._t = np.full(v, float(t_s))
         self._cmc = cmc
         self._n_avg = n_avg
+        self._n_trk = n_trk
         return err, clk[:, 0].copy(), sigma
 
-    def _sigma_m(self, m: int) -> float:
-        """The stationary 1-sigma at zenith of the receiver's own error after an ``m``-epoch
-        Hatch filter (a first-order average of weight ``a = 1/m``): white code noise
-        ``sigma_n^2 a / (2 - a)``, multipath of epoch-to-epoch correlation ``r``
-        ``sigma_mp^2 a (1 + (1 - a) r) / ((2 - a)(1 - (1 - a) r))``, plus the phase noise."""
+    def _sigma_m(self, m: int, n_tracked=None):
+        """The 1-sigma at zenith of the receiver's own error after ``n_tracked`` epochs
+        (any shape; None: the stationary value) of an ``m``-epoch Hatch filter.
+
+        While ``n <= m`` the filter is the running mean of ``n`` epochs: white code noise
+        ``sigma_n^2 / n``, multipath of epoch-to-epoch correlation ``r`` (a first-order
+        Gauss-Markov sequence) ``sigma_mp^2 / n [(1 + r)/(1 - r) - 2 r (1 - r^n) / (n (1 -
+        r)^2)]``. From then on it is a first-order average of weight ``a = 1/m`` whose
+        variance falls by ``(1 - a)^2`` per epoch from the running mean of ``m`` to the
+        stationary ``sigma_n^2 a / (2 - a) + sigma_mp^2 a (1 + (1 - a) r) / ((2 - a)(1 - (1 -
+        a) r))``. Plus the phase noise. (Reported per satellite, so that a receiver does
+        not weight a freshly tracked satellite as if it were smoothed.)"""
         cfg = self.cfg
         if m <= 1:
             return float(np.hypot(cfg.noise_sigma_m, cfg.multipath_sigma_m))
         a = 1.0 / m
         r = float(gm_phi(1.0 / cfg.epoch_rate_hz, cfg.multipath_tau_s))
-        white = cfg.noise_sigma_m**2 * a / (2.0 - a)
-        mp = cfg.multipath_sigma_m**2 * a * (1.0 + (1.0 - a) * r) / ((2.0 - a) * (1.0 - (1.0 - a) * r))
-        return float(np.sqrt(white + mp + cfg.phase_noise_sigma_m**2))
+        ss = (cfg.noise_sigma_m**2 * a / (2.0 - a)
+              + cfg.multipath_sigma_m**2 * a * (1.0 + (1.0 - a) * r) / ((2.0 - a) * (1.0 - (1.0 - a) * r)))
+        if n_tracked is None:
+            return float(np.sqrt(ss + cfg.phase_noise_sigma_m**2))
+
+        def running_mean(n):
+            ar = (1.0 + r) / (1.0 - r) - 2.0 * r * (1.0 - r**n) / (n * (1.0 - r) ** 2) if r < 1.0 else n
+            return cfg.noise_sigma_m**2 / n + cfg.multipath_sigma_m**2 * ar / n
+
+        n = np.maximum(np.asarray(n_tracked, float), 1.0)
+        var = np.where(n <= m, running_mean(np.minimum(n, m)),
+                       ss + (running_mean(float(m)) - ss) * (1.0 - a) ** (2.0 * np.maximum(n - m, 0.0)))
+        return np.sqrt(np.maximum(var, ss) + cfg.phase_noise_sigma_m**2)

@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..network.geo import GeoFrame
 from .config import ReceiverConfig
+from .errors import MAX_PRN
 from .motion import ConstantVelocity
 from .solution import (
     IB,
@@ -26,6 +27,7 @@ from .solution import (
     receiver_geometry,
     broadcast_satellites,
     valid_mask,
+    bias_to_state_map,
     bias_to_xy_map,
     dops,
     kf_init_from_fix,
@@ -40,9 +42,13 @@ class ReceiverFix:
     """Per-epoch fixes of ``V`` vehicles (order of the ``vehicle_ids`` passed in).
 
     ``xy_m[V,2]``, ``cov_xy_m2[V,2,2]``, ``clock_m[V]``, ``n_sats[V]``, ``hdop[V]``,
-    ``bias_to_xy[V,2,S]`` (WLS map of a pseudo-range bias onto the xy fix at the fix's
-    position: the steady-state effect of a constant common error on either solution).
-    ``vel_mps[V,2]`` (EKF; NaN for WLS).
+    ``bias_to_xy[V,2,S]``: how a constant pseudo-range bias on each satellite moves the xy
+    fix. For WLS the WLS map at the fix's position; for the EKF, when the satellites'
+    PRNs are given, the filter's own sensitivity to each satellite's bias, carried from
+    epoch to epoch (``M <- (I - K H) A M + K``): a satellite just taken in moves the fix
+    only as far as the filter has taken it in, and the map settles to the WLS one (the
+    filter's response to a constant offset) within a few seconds. Without the PRNs, the
+    WLS map (the steady state). ``vel_mps[V,2]`` (EKF; NaN for WLS).
     """
 
     xy_m: np.ndarray
@@ -73,15 +79,17 @@ class ReceiverBank:
         self._mean = np.zeros((0, 6))
         self._cov = np.zeros((0, 6, 6))
         self._t = np.zeros(0)
+        self._sens = np.zeros((0, 6, MAX_PRN + 1))  # EKF: d(state)/d(bias of each PRN's pseudo-range)
 
     def __len__(self) -> int:
         return len(self._index)
 
-    def step(self, t_s: float, vehicle_ids, pr_m, sat_ecef_m, valid=None, sigma_m=None) -> ReceiverFix:
+    def step(self, t_s: float, vehicle_ids, pr_m, sat_ecef_m, valid=None, sigma_m=None, prn=None) -> ReceiverFix:
         """Fixes for ``vehicle_ids[V]`` from ``pr_m[V,S]`` at time ``t_s`` (s).
 
         ``sat_ecef_m[S,3]`` (or ``[V,S,3]``), ``valid[V,S]``, ``sigma_m[V,S]``
-        (None = 1 m).
+        (None = 1 m), ``prn[S]`` the satellites (for the EKF's bias sensitivity, see
+        :class:`ReceiverFix`; None: the steady-state map).
         """
         ids = list(vehicle_ids)
         pr = np.atleast_2d(np.asarray(pr_m, float)).reshape(len(ids), -1)
@@ -114,14 +122,28 @@ class ReceiverBank:
         else:
             mean = np.empty((v, 6))
             cov = np.empty((v, 6, 6))
+            sens = np.zeros((v, 6, MAX_PRN + 1))
+            cols = None if prn is None else np.asarray(prn, np.int64)
             if np.any(have):
                 dt = t_s - self._t[prev[have]]
                 mean[have], cov[have] = kf_predict(self._mean[prev[have]], self._cov[prev[have]], dt, self.motion)
+                if cols is not None:
+                    sens[have] = self.motion.transition(dt) @ self._sens[prev[have]]
             if not np.all(have):
                 m0, c0 = kf_init_from_fix(
                     fix, vel_sigma_mps=self.cfg.init_vel_sigma_mps, drift_sigma_mps=self.cfg.init_drift_sigma_mps
                 )
                 mean[~have], cov[~have] = m0, c0
+                if cols is not None:  # a new filter starts from the WLS fix: its map
+                    sat_n = sat_ecef_m if np.ndim(sat_ecef_m) == 2 else np.asarray(sat_ecef_m)[~have]
+                    xy0 = np.nan_to_num(m0[:, [IX, IY]])
+                    _r, _u, h0, _b, _lo, _la, _ = receiver_geometry(
+                        self.frame, xy0[:, 0], xy0[:, 1], np.full(len(xy0), self.frame.ground_height_m),
+                        broadcast_satellites(sat_n, len(xy0)))
+                    m_map = np.nan_to_num(bias_to_state_map(h0, sig[~have], ok[~have]))  # [n, 3, S]
+                    new_rows = np.flatnonzero(~have)
+                    for r_i, st_i in enumerate((IX, IY, IB)):
+                        sens[new_rows[:, None], st_i, cols[None, :]] = m_map[:, r_i, :]
             good = np.isfinite(mean[:, IX])
             # vehicles whose initial fix failed are not kept; the others are updated
             upd_rows = good & have  # new vehicles were just initialised from this epoch's fix
@@ -129,6 +151,12 @@ class ReceiverBank:
                 sat_u = sat_ecef_m if np.ndim(sat_ecef_m) == 2 else np.asarray(sat_ecef_m)[upd_rows]
                 up = kf_update(mean[upd_rows], cov[upd_rows], pr[upd_rows], sat_u, self.frame, sig[upd_rows], ok[upd_rows])
                 mean[upd_rows], cov[upd_rows] = up.mean, up.cov
+                if cols is not None:
+                    # M <- (I - K H) M + K on the PRNs' columns (K: zero columns for unused satellites)
+                    m_u = sens[upd_rows]
+                    m_u = m_u - up.gain @ (up.h @ m_u)
+                    m_u[:, :, cols] += up.gain
+                    sens[upd_rows] = m_u
             cov_xy = cov[:, [IX, IY]][:, :, [IX, IY]]
             vel = mean[:, [IVX, IVY]]
 
@@ -137,7 +165,10 @@ class ReceiverBank:
         xg = np.where(np.isfinite(xy), xy, 0.0)
         sat = broadcast_satellites(sat_ecef_m, v)
         _rho, u, hxy, _b, lon, lat, _ = receiver_geometry(self.frame, xg[:, 0], xg[:, 1], np.full(v, self.frame.ground_height_m), sat)
-        g = bias_to_xy_map(hxy, sig, ok)
+        if self.cfg.kind == "ekf" and prn is not None:
+            g = sens[:, [IX, IY]][:, :, np.asarray(prn, np.int64)].copy()
+        else:
+            g = bias_to_xy_map(hxy, sig, ok)
         hdop = dops(u, lon, lat, ok)[0]
         g[~good] = np.nan
         hdop = np.where(good, hdop, np.nan)
@@ -148,4 +179,6 @@ class ReceiverBank:
         self._mean = mean[keep].copy()
         self._cov = cov[keep].copy()
         self._t = np.full(keep.size, float(t_s))
+        if self.cfg.kind == "ekf" and prn is not None:
+            self._sens = sens[keep].copy()
         return ReceiverFix(xy.copy(), np.array(cov_xy), mean[:, IB].copy(), n_prev, hdop, g, np.array(vel))

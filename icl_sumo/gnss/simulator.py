@@ -117,7 +117,7 @@ class GnssSimulator:
         common = self.common.step(
             t_s, prn, el, az, t_gps, self.ref_lat_deg, self.ref_lon_deg, self.eph.klobuchar_alpha, self.eph.klobuchar_beta
         )
-        noncommon, clock, sigma = self.noncommon.step(t_s, vehicle_ids, prn, el, self.common.components_m.get("iono"))
+        noncommon, clock, sigma = self.noncommon.step(t_s, vehicle_ids, prn, el, self.common.components_m.get("iono_divergence"))
         r = self.frame.xy_to_ecef(x, y)  # [V,3] at ground height
         rho = np.linalg.norm(sat[None] - r[:, None], axis=-1) if x.size else np.zeros((0, prn.size))
         dxy = np.stack([x, y], axis=-1) - self.ref_xy_m
@@ -136,4 +136,4 @@ class GnssSimulator:
 
 def raw_fixes(bank: ReceiverBank, obs: GnssObservation, vehicle_ids) -> ReceiverFix:
     """Each vehicle's own receiver fix for one epoch (the "raw GNSS" baseline)."""
-    return bank.step(obs.t_s, vehicle_ids, obs.pr_m, obs.sat_ecef_m, obs.valid, obs.sigma_m)
+    return bank.step(obs.t_s, vehicle_ids, obs.pr_m, obs.sat_ecef_m, obs.valid, obs.sigma_m, prn=obs.prn)

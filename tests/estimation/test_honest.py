@@ -36,43 +36,51 @@ def _nees(sc, k, est):
 
 # ---------------------------------------------------------------------------------------
 def test_a_standing_cars_posterior_does_not_shrink_below_what_its_road_supports(divided_road):
-    """One car standing alone on a one-lane one-way street, its receiver's errors correlated
-    over 30 s (multipath): the road says where it is across the lane (uniform over 3.2 m:
-    0.92 m), and its fix error renews every ~30 s. Over 100 updates (50 s) that is two or
-    three independent looks, not 100: its posterior across the street stays several
-    decimetres wide, where the old filter's collapses onto the same constraint."""
+    """One car standing alone on a one-lane one-way street for 300 s, its receiver's errors
+    correlated over 30 s (multipath). Its lane says where it is across the street (uniform
+    over 3.2 m: 0.92 m), once: the car does not move, however often its fix error renews.
+    The filter's posterior of the common error across the street therefore stays about
+    that wide from the first minute to the last (the lane probability of where the car
+    stands, held once, not multiplied), and so does the reported position sd; the old filter
+    (the road re-applied at every update) shrinks it to half."""
     lm = divided_road
     solo = np.flatnonzero(lm.edge_ids == "solo")
-    sc = make_scenario(lm, solo, speeds_mps=np.zeros(1), n_epochs=500, seed=2, shift_xy_m=(2.0, 1.0),
+    sc = make_scenario(lm, solo, speeds_mps=np.zeros(1), n_epochs=3000, seed=2, shift_xy_m=(2.0, 1.0),
                        noise_sigma_m=0.7, noise_tau_s=30.0)
     fixes = receiver_fixes(sc)
-    spread, sd = {}, {}
+    spread, sd, err = {}, {}, {}
     for cond in (True, False):
         # this receiver: fix errors correlated over ~30 s, its EKF reporting them too small
         cfg = estimation_config(mechanisms=("raw", "decentralized"), road_conditioning=cond, recovery_fraction=0.0,
                                 fix_error_tau_s=30.0, fix_cov_scale=3.0)
-        run, out = _run(lm, sc, fixes, cfg, seed=3)
-        bank = run.mechanisms["decentralized"].filters.bank
-        gx = bank.bias_m[0] @ np.asarray(fixes[-1].bias_to_xy[0, 0])  # each particle's shift of x (across)
-        w = np.exp(bank.log_w[0])
-        spread[cond] = float(np.sqrt(w @ (gx - w @ gx) ** 2))  # the common error's posterior across the street
-        sd[cond] = float(np.sqrt(out[-1].by_mechanism["decentralized"].cov_xy_m2[0, 0, 0]))  # the position's
-    print("across the street: common-error spread", spread, "position sd", sd)
-    assert spread[True] > 0.3  # at least ~0.92 m / sqrt(a few independent looks)
-    assert spread[True] > 1.5 * spread[False]  # the old filter counted the same road again and again
-    assert sd[True] > 0.4
+        run = MechanismRunner(cfg, lm, np.random.default_rng(3), frame=sc.frame)
+        channel = lossless(100_000.0)
+        for k, f in enumerate(fixes):
+            est = run.step(estimator_input(sc, f, k, channel, update=run.will_update())).by_mechanism["decentralized"]
+            if k in (500, 2999):  # after 50 s and at the end
+                bank = run.mechanisms["decentralized"].filters.bank
+                gx = bank.bias_m[0] @ np.asarray(f.bias_to_xy[0, 0])  # each particle's shift of x (across)
+                w = np.exp(bank.log_w[0])
+                spread[cond, k] = float(np.sqrt(w @ (gx - w @ gx) ** 2))
+                sd[cond, k] = float(np.sqrt(est.cov_xy_m2[0, 0, 0]))
+                err[cond, k] = float(est.x_m[0] - sc.truth_xy_m[k, 0, 0])
+    print("across the street: common-error spread", spread, "position sd", sd, "error", err)
+    assert spread[True, 2999] > 0.7 and spread[True, 2999] > 0.75 * spread[True, 500]  # held, not shrinking
+    assert sd[True, 2999] > 0.7 and abs(err[True, 2999]) < 2.0 * sd[True, 2999]
+    assert spread[True, 2999] > 1.5 * spread[False, 2999]  # the old filter counted the same road again and again
 
 
 def test_a_rising_satellite_does_not_jolt_the_positions(grid_lane_map):
     """A satellite with a common error of its own (+8 m) rises at 30 s; each receiver's fix
-    jumps by about 2-3 m within a second. Its column drawn from its conditional (given the
-    particle's others and the residuals) keeps the corrected positions close to where they
-    were; a prior draw moves them further."""
+    jumps by about 2.5 m within a second. The corrected positions do not: over the 5 s
+    after the rise their error is what it was over the 5 s before (the receivers report how
+    far their EKFs have taken the new satellite in, so the filters' map follows the fix;
+    the new column is drawn given the others and the residuals, or from the prior)."""
     ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
     sc = make_scenario(grid_lane_map, np.r_[ew[[0, 5]], ns[[1, 6]]], n_epochs=400, seed=4, shift_xy_m=(3.0, -3.0))
     hide, k_rise = 2, 300
     sc.pr_m[:, :, hide] += 8.0
-    jump = {}
+    jump, worst = {}, {}
     for draw in ("conditional", "prior"):
         bank = ReceiverBank(sc.frame)
         run = MechanismRunner(estimation_config(mechanisms=("raw", "centralized"), rising_satellite_draw=draw),
@@ -83,7 +91,7 @@ def test_a_rising_satellite_does_not_jolt_the_positions(grid_lane_map):
             sel = np.ones(len(sc.prn), bool)
             sel[hide] = k >= k_rise
             pr = sc.pr_m[k][:, sel]
-            f = bank.step(float(sc.t_s[k]), sc.ids, pr, sc.sat_ecef_m[k][sel], sigma_m=sc.sigma_m[:, sel])
+            f = bank.step(float(sc.t_s[k]), sc.ids, pr, sc.sat_ecef_m[k][sel], sigma_m=sc.sigma_m[:, sel], prn=sc.prn[sel])
             obs = GnssObservation(float(sc.t_s[k]), float(sc.t_s[k]), sc.prn[sel], sc.sat_ecef_m[k][sel], pr,
                                   np.ones(pr.shape, bool), sc.sigma_m[:, sel])
             links = (ch.deliver(float(sc.t_s[k]), sc.ids, sc.truth_xy_m[k]).links(f.xy_m, 30) if run.will_update()
@@ -92,13 +100,14 @@ def test_a_rising_satellite_does_not_jolt_the_positions(grid_lane_map):
             err.append(np.hypot(e.x_m - sc.truth_xy_m[k, :, 0], e.y_m - sc.truth_xy_m[k, :, 1]))
             raw.append(np.hypot(f.xy_m[:, 0] - sc.truth_xy_m[k, :, 0], f.xy_m[:, 1] - sc.truth_xy_m[k, :, 1]))
         err, raw = np.array(err), np.array(raw)
-        jump[draw] = float((err[k_rise:k_rise + 10].mean(axis=0) - err[k_rise - 10:k_rise].mean(axis=0)).max())
-        raw_jump = float((raw[k_rise + 20:k_rise + 30].mean(axis=0) - raw[k_rise - 10:k_rise].mean(axis=0)).max())
-    print(jump, "raw jump", raw_jump)
-    assert raw_jump > 2.0  # the fixes do jump
-    # what is left is the receivers' EKFs taking about a second to take the satellite in,
-    # while the fast filter's map G is their steady state
-    assert jump["conditional"] < 0.35 * raw_jump and jump["conditional"] < 0.8 * jump["prior"]
+        before, after = slice(k_rise - 50, k_rise), slice(k_rise, k_rise + 50)
+        jump[draw] = float(err[after].mean() - err[before].mean())
+        worst[draw] = float((err[after].mean(axis=0) - err[before].mean(axis=0)).max())  # the worst vehicle
+        raw_jump = float(raw[after].mean() - raw[before].mean())
+    print("error after - before the rise:", jump, "worst vehicle", worst, "raw", raw_jump)
+    assert raw_jump > 1.5  # the fixes do jump
+    for draw in jump:
+        assert jump[draw] < 0.15 * raw_jump and worst[draw] < 0.3 * raw_jump, draw
 
 
 # ---------------------------------------------------------------------------------------
@@ -225,3 +234,4 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
           err[-50:].mean())
     assert bursts >= 1
     assert err[205:215].mean() > 3.0 and err[-50:].mean() < 1.5
+

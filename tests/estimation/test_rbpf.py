@@ -160,7 +160,17 @@ def test_weights_ess_and_shapes_through_satellite_and_vehicle_changes(grid_lane_
             cols = np.r_[cols[cols != 2], 2]
         veh = np.arange(v_all) if k < 30 or k >= 60 else np.arange(v_all - 2)  # two vehicles leave and rejoin
         f = FixInput(fi.prn[cols], fi.xy_m[veh], fi.cov_xy_m2[veh], fi.bias_to_xy[veh][:, :, cols],
-                     fi.resid_a[veh][:, cols][:, :, cols], fi.resid_nu_m[veh][:, cols])
+                     fi.resid_a[veh][:, cols][:, :, cols], fi.resid_nu_m[veh][:, cols],
+                     vehicle_key=np.asarray(veh, np.uint64) + 100)
+        if k == 30:  # without keys the bank cannot tell which vehicles left
+            keyless = FixInput(f.prn, f.xy_m, f.cov_xy_m2, f.bias_to_xy)
+            bank_k = FastRbpfBank(estimation_config(n_particles=8), grid_lane_map, np.random.default_rng(0))
+            bank_k.set_satellites(f.prn)
+            bank_k.set_filters(["a"])
+            full = FixInput(fi.prn[cols], fi.xy_m, fi.cov_xy_m2, fi.bias_to_xy[:, :, cols])
+            bank_k.step(0.0, np.zeros(v_all, int), np.arange(v_all), full)
+            with pytest.raises(IclError, match="pass FixInput.vehicle_key"):
+                bank_k.step(0.1, np.zeros(len(veh), int), np.arange(len(veh)), keyless)
         bank.set_satellites(f.prn)
         if k == 0:
             bank.set_filters(["a", "b"])
