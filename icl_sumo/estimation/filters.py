@@ -86,6 +86,11 @@ class FilterSet(Protocol):
         """
         ...
 
+    @property
+    def bursts(self) -> int:
+        """Recovery bursts so far (filters whose fit collapsed and got fresh particles)."""
+        ...
+
 
 class FastFilters:
     """All filters of a mechanism as one :class:`FastRbpfBank`."""
@@ -93,6 +98,10 @@ class FastFilters:
     def __init__(self, config: EstimationConfig, lane_map, rng: np.random.Generator) -> None:
         self.bank = FastRbpfBank(config, lane_map, rng)
         self._t_last: float | None = None
+
+    @property
+    def bursts(self) -> int:
+        return self.bank.bursts
 
     def update(self, t_s: float, plan: FilterPlan, fix: FixInput, inputs=None) -> FilterUpdate:
         dt = 0.0 if self._t_last is None else float(t_s) - self._t_last
@@ -129,6 +138,10 @@ class ExactFilters:
         self.receiver = receiver
         self.motion = motion
         self.filters: dict[Hashable, ExactRbpf] = {}
+
+    @property
+    def bursts(self) -> int:
+        return 0  # the exact filter has no recovery (it is the reference of the plain RBPF)
 
     def _make(self, keys: Sequence, parent_keys: Sequence) -> None:
         prev, out = self.filters, {}

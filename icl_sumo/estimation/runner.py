@@ -182,6 +182,11 @@ class MechanismRunner:
             self._heading = {k: h for k, h in self._heading.items() if k in keep}
         return out
 
+    def diagnostics(self) -> dict:
+        """Per filter mechanism what its filters did so far: ``{name: {"bursts": n}}``."""
+        return {name: {"bursts": int(m.filters.bursts)} for name, m in self.mechanisms.items()
+                if hasattr(m, "filters")}
+
     def will_update(self) -> bool:
         """Whether the next :meth:`step` updates the filters (else they hold their estimates)."""
         return self._epoch % self.config.update_every == 0

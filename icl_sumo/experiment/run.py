@@ -508,6 +508,7 @@ class LoopStats:
     measured_wall_s: float = 0.0
     n_sats: int = 0  # most satellites seen in one epoch
     dsrc: dict = dataclasses.field(default_factory=dict)
+    filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
     clock: StageClock = dataclasses.field(
         default_factory=lambda: StageClock(("sumo_s", "gnss_s", "comms_s", "estimation_s", "record_s")))
 
@@ -522,6 +523,7 @@ class LoopStats:
             "sim_s_per_wall_s": round(self.simulated_s / wall, 3) if wall > 0 else None,
             "time_share": self.clock.shares(wall),
             **({"dsrc": self.dsrc} if self.dsrc else {}),
+            **({"filters": self.filters} if self.filters else {}),
         }
 
 
@@ -583,6 +585,7 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
             stats.measured_wall_s = time.perf_counter() - t_wall
             bar.close()
             if parts.estimators is not None:
+                stats.filters = parts.estimators.diagnostics()
                 stats.dsrc = _channel_report(scenario, parts.channel, out, max(stats.n_sats, 4))
 
 

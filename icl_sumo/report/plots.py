@@ -8,7 +8,9 @@
 - ``agreement.png``: per filter mechanism over time, the spread across vehicles of the
   position-domain common-error estimates and their RMSE against the truth;
 - ``dsrc_pdr.png``: the measured packet delivery ratio by distance (95 % intervals)
-  against the configured curve.
+  against the configured curve;
+- ``consistency.png``: per mechanism over time, the share of vehicles whose truth lies
+  inside their 95 % ellipse (0.95 when the covariances are honest) and the median NEES.
 
 Every figure built from an OSM-derived network carries the OSM attribution.
 """
@@ -53,7 +55,7 @@ def _read(vehicles_csv: Path) -> pd.DataFrame:
     mechs = _mechanisms(header)
     cols = ["t_s", "vehicle_id", "x_m", "y_m"]
     for m in mechs:
-        cols += [f"{m}_err_m"] + [c for c in (f"{m}_x_m", f"{m}_y_m") if c in header]
+        cols += [f"{m}_err_m"] + [c for c in (f"{m}_x_m", f"{m}_y_m", f"{m}_nees") if c in header]
     return pd.read_csv(vehicles_csv, usecols=cols, dtype={"vehicle_id": str})
 
 
@@ -149,6 +151,41 @@ def plot_agreement(agreement: pd.DataFrame, png: Path, title: str = "") -> Path:
     return _save(plt, fig, png)
 
 
+def plot_consistency(table: pd.DataFrame, png: Path, n_bins: int = 40, title: str = "") -> Path:
+    """Coverage of the 95 % ellipse and median NEES over time (``n_bins`` time bins), one
+    line per mechanism with ``<mech>_nees`` (epochs without a covariance left out)."""
+    from .summary import NEES_95
+
+    plt = _pyplot()
+    t = table["t_s"].to_numpy(float)
+    edges = np.linspace(t.min(), t.max() + 1e-9, n_bins + 1) if t.size else np.zeros(2)
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    b = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_bins - 1)
+    fig, axes = plt.subplots(2, 1, figsize=(7.0, 5.2), dpi=120, sharex=True)
+    for mech in _mechanisms(table.columns):
+        col = f"{mech}_nees"
+        if col not in table.columns:
+            continue
+        v = table[col].to_numpy(float)
+        ok = np.isfinite(v)
+        frame = pd.DataFrame({"bin": b[ok], "inside": v[ok] <= NEES_95, "nees": v[ok]}).groupby("bin")
+        cov, med = frame["inside"].mean(), frame["nees"].median()
+        axes[0].plot(mid[cov.index], cov.to_numpy(), lw=1.0, label=mech)
+        axes[1].plot(mid[med.index], med.to_numpy(), lw=1.0, label=mech)
+    axes[0].axhline(0.95, color="0.3", ls="--", lw=0.8)
+    axes[1].axhline(1.386, color="0.3", ls="--", lw=0.8)
+    axes[0].set_ylabel("truth inside 95 % ellipse")
+    axes[0].set_ylim(0, 1.02)
+    axes[1].set_ylabel("median NEES (honest: 1.39)")
+    axes[1].set_yscale("log")
+    axes[1].set_xlabel("simulation time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=3)
+    fig.suptitle(title or "Consistency of the reported covariances", fontsize=10)
+    return _save(plt, fig, png)
+
+
 def plot_pdr(dsrc: pd.DataFrame, png: Path, title: str = "") -> Path:
     """Measured PDR per distance bin with its 95 % Clopper-Pearson interval, against the
     configured PDR (the mean of the curve over the bin's attempts)."""
@@ -183,6 +220,8 @@ def run_figures(run_dir: Path, frame=None) -> list[Path]:
         plot_error_time(table, run_dir / "error_time.png"),
         plot_error_scatter(table, run_dir / "error_scatter.png", frame),
     ]
+    if any(c.endswith("_nees") for c in table.columns):
+        out.append(plot_consistency(table, run_dir / "consistency.png"))
     if (run_dir / "agreement.csv").is_file():
         agreement = pd.read_csv(run_dir / "agreement.csv")
         if not agreement.empty:

@@ -42,12 +42,13 @@ def stats(err: pd.Series) -> dict:
 
 
 def consistency(nees: pd.Series) -> dict:
-    """coverage95 (share of finite NEES <= :data:`NEES_95`; 0.95 when honest) and
-    nees_median (1.39 for chi2(2), the median of an honest NEES)."""
+    """coverage95 (share of finite NEES <= :data:`NEES_95`; 0.95 when honest),
+    nees_median (1.39 for chi2(2), the median of an honest NEES) and n_nees (how many
+    finite values both rest on: epochs without a covariance, e.g. held ones, have none)."""
     v = nees.dropna().to_numpy()
     if v.size == 0:
-        return {"coverage95": np.nan, "nees_median": np.nan}
-    return {"coverage95": float(np.mean(v <= NEES_95)), "nees_median": float(np.median(v))}
+        return {"coverage95": np.nan, "nees_median": np.nan, "n_nees": 0}
+    return {"coverage95": float(np.mean(v <= NEES_95)), "nees_median": float(np.median(v)), "n_nees": int(v.size)}
 
 
 def summarize(table: pd.DataFrame) -> pd.DataFrame:
@@ -67,7 +68,7 @@ def summarize(table: pd.DataFrame) -> pd.DataFrame:
             rows.append({"vehicle_id": str(vid), "mechanism": mech, **stats(group[col]), **extra(group)})
     columns = ["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n"]
     if any(f"{c[: -len(ERR_SUFFIX)]}_nees" in table.columns for c in cols):
-        columns += ["coverage95", "nees_median"]
+        columns += ["coverage95", "nees_median", "n_nees"]
     out = pd.DataFrame(rows, columns=columns)
     if "raw" in set(out["mechanism"]):
         raw = out[out["mechanism"] == "raw"].set_index("vehicle_id")["rmse_m"]

@@ -235,3 +235,42 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
     assert bursts >= 1
     assert err[205:215].mean() > 3.0 and err[-50:].mean() < 1.5
 
+
+
+@pytest.mark.xfail(strict=True, reason="issue 9 open: standing cars at a crossroad can settle in a wrong-lane "
+                   "mode chosen at the first updates (seeds 1 and 4); see docs/results.md")
+def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map):
+    """The hard case for coverage: four cars standing on crossing roads with 4 m common
+    errors, where the lanes allow several modes. Over the last minute of two minutes, the
+    ellipses of the centralized and decentralized filters should cover the truth at least
+    80 % of the time on every seed. They do not yet (measured: seed 1 centralized 0.18,
+    decentralized 0.77; seed 4 0.41 / 0.55; seed 2 1.00 / 1.00): from a prior 5 m wide per
+    satellite, 200 particles put about one particle near each lane mode, the first updates
+    keep whichever mode happened to have one, and a random walk of 0.1 m/sqrt(s) explores
+    too slowly to leave it (the redraws around the opposite-lane mode narrow the gap only
+    slowly: NEES 22 after 10 s, 5 after 2 minutes on seed 1). Strict: it fails the day
+    the filters become honest here, so that this mark goes."""
+    cover = {}
+    for seed in (1, 4):
+        sc, fixes = _standing_crossroad(grid_lane_map, seed)
+        _, out = _run(grid_lane_map, sc, fixes, estimation_config(mechanisms=("raw", "centralized", "decentralized")),
+                      seed=seed, channel=lossless(250.0))
+        for m in ("centralized", "decentralized"):
+            cover[seed, m] = float(np.mean([(_nees(sc, k, st.by_mechanism[m]) <= NEES_95).mean()
+                                            for k, st in enumerate(out) if k >= 600]))
+    print(cover)
+    assert min(cover.values()) >= 0.8, cover
+
+
+def test_the_opposite_lane_mode_is_kept_alive_only_where_a_car_could_face_both_ways(divided_road):
+    """Particles are redrawn around the opposite-lane mode for members whose direction of
+    travel is unknown (standing, never seen moving) on a street with lanes both ways; a
+    standing car on a one-way street, or a moving car, has one direction to match."""
+    lm = divided_road
+    lanes = [int(np.flatnonzero(lm.edge_ids == e)[0]) for e in ("solo", "two", "north")]
+    sc = make_scenario(lm, np.array(lanes), speeds_mps=np.array([0.0, 0.0, 8.0]), n_epochs=30, seed=3,
+                       shift_xy_m=(1.0, 0.5), noise_sigma_m=0.5)
+    run, _ = _run(lm, sc, receiver_fixes(sc), estimation_config(mechanisms=("raw", "centralized")), seed=1,
+                  channel=lossless(1000.0))
+    bank = run.mechanisms["centralized"].filters.bank
+    assert bank._ambiguous.tolist() == [False, True, False]

@@ -41,7 +41,7 @@ def test_run_writes_complete_outputs(tmp_path, isolated_cache):
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["vehicle_id"]) == {"ALL", "st000", "st001", "st002", "st003"}
     assert (out / "config.toml").read_text().count("[gnss]") == 1
-    for png in ("error_cdf.png", "error_time.png", "error_scatter.png"):
+    for png in ("error_cdf.png", "error_time.png", "error_scatter.png", "consistency.png"):
         assert (out / png).stat().st_size > 10_000
 
 
