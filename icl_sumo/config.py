@@ -16,6 +16,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Sequence
 
 
@@ -37,3 +38,19 @@ def param(
         default = tuple(default)
     meta = {"lo": lo, "hi": hi, "choices": tuple(choices) if choices is not None else None, "doc": doc}
     return dataclasses.field(default=default, metadata=meta)
+
+
+def shown(value: Any, limit: int = 120) -> str:
+    """``repr(value)`` for a one-line message, cut to ``limit`` characters.
+
+    An integer of more than 40 digits is described by its size instead (Python refuses to
+    print one of more than 4300 digits, and no setting takes one anyway).
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 133:
+        digits = int(value.bit_length() * math.log10(2)) + 1
+        return f"<an integer of {digits} digits>"
+    try:
+        text = repr(value)
+    except ValueError:  # a list holding such an integer
+        text = f"<a {type(value).__name__} holding an integer too long to print>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."

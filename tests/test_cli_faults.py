@@ -390,6 +390,16 @@ CASES = [
     Case("bad SUMO option value (SUMO does not start)", RUN + ["--set", "sumo.warmup_s=0", "--set",
                                                                'sumo.extra_args=["--max-depart-delay","abc"]'], 2,
          r"^error: SUMO did not start \(Invalid Number Format \(double\) abc\); fix: check sumo\.extra_args", "absent"),
+    # --- 10: settings that used to crash a run or to be taken silently
+    Case("PDR table distance beyond 100 km", RUN + ["--set", "dsrc.pdr_table=[[0,0.7],[1e300,0.1]]"], 2,
+         r"^error: dsrc\.pdr_table distances \[0\.0, 1e\+300\] are not allowed: expected increasing distances in "
+         r"\[0, 100000\] \[m\]$", "absent"),
+    Case("PDR table of strings", RUN + ["--set", 'dsrc.pdr_table=[["a",0.7]]'], 2,
+         r"^error: dsrc\.pdr_table\[0\]\[0\] \(distance_m\) = 'a' is not allowed: expected a list of \[distance_m, pdr\] "
+         r"pairs of numbers, e\.g\. \[\[0, 0\.7\], \[150, 0\.7\], \[600, 0\.1\]\]$", "absent"),
+    Case("PDR table with a bool and a quoted number", RUN + ["--set", 'dsrc.pdr_table=[[0,true],[100,"0.5"]]'], 2,
+         r"^error: dsrc\.pdr_table\[0\]\[1\] \(pdr\) = True is not allowed: expected a list of \[distance_m, pdr\] pairs "
+         r"of numbers", "absent"),
 ]
 
 

@@ -123,11 +123,18 @@ class DeliveryStats:
     ``bin_m`` wide bins from 0 to the channel's reach. ``expected`` sums the configured
     PDR of every attempt, so ``expected / attempted`` is the mean configured PDR of the
     bin (the delivered count's expectation, whatever the distances inside the bin).
+    At most :attr:`MAX_BINS` bins: a reach beyond ``MAX_BINS * bin_m`` widens them (the
+    settings bound the reach to 100 km, 4,000 bins of 25 m, so a run never does).
     """
 
+    MAX_BINS = 10_000
+
     def __init__(self, reach_m: float, bin_m: float = 25.0) -> None:
-        self.bin_m = float(bin_m)
-        n = max(1, int(np.ceil(max(reach_m, self.bin_m) / self.bin_m)))
+        reach_m = float(reach_m)
+        if not np.isfinite(reach_m):
+            raise ValueError(f"DeliveryStats: reach_m = {reach_m} is not a finite distance")
+        self.bin_m = max(float(bin_m), reach_m / self.MAX_BINS)
+        n = min(self.MAX_BINS, max(1, int(np.ceil(max(reach_m, self.bin_m) / self.bin_m))))
         self.attempted = np.zeros(n, dtype=np.int64)
         self.delivered = np.zeros(n, dtype=np.int64)
         self.expected = np.zeros(n)

@@ -11,12 +11,44 @@ chosen after reception.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import param
+from ..config import param, shown
 from ..errors import ConfigError
+
+
+#: The farthest distance of a ``pdr_table`` point [m]: the same bound as ``max_range_m``
+#: (a channel's reach sizes its per-distance delivery statistics, 25 m bins).
+MAX_TABLE_DISTANCE_M = 100_000.0
+
+_TABLE_FORM = "expected a list of [distance_m, pdr] pairs of numbers, e.g. [[0, 0.7], [150, 0.7], [600, 0.1]]"
+
+
+def _table_row(i: int, row, table) -> tuple[float, float]:
+    """Row ``i`` of ``dsrc.pdr_table`` as two finite floats, or a one-line ConfigError.
+
+    Only real numbers are taken (int or float, not a bool nor a string: ``float("0.5")``
+    and ``float(True)`` would hide a typo)."""
+    if not isinstance(row, (list, tuple)) or len(row) != 2:
+        raise ConfigError(f"dsrc.pdr_table = {shown(list(table))} is not allowed: {_TABLE_FORM}")
+    out = []
+    for j, v in enumerate(row):
+        what = ("distance_m", "pdr")[j]
+        ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+        if ok:
+            try:
+                v = float(v)
+            except OverflowError:  # an integer beyond the largest float
+                ok = False
+            ok = ok and math.isfinite(v)
+        if not ok:
+            raise ConfigError(f"dsrc.pdr_table[{i}][{j}] ({what}) = {shown(v)} is not allowed: {_TABLE_FORM}")
+        out.append(v)
+    return out[0], out[1]
 
 
 @dataclass(frozen=True)
@@ -43,18 +75,15 @@ class DsrcConfig:
     )
 
     def __post_init__(self) -> None:
-        # the table's shape and order (param() checks scalars and flat lists only)
-        table = tuple(tuple(float(v) for v in row) if isinstance(row, (list, tuple)) else row for row in self.pdr_table)
+        # the table's shape, types, ranges and order (param() checks scalars and flat lists only)
+        table = tuple(_table_row(i, row, self.pdr_table) for i, row in enumerate(self.pdr_table))
         object.__setattr__(self, "pdr_table", table)
         if table:
-            if any(not isinstance(r, tuple) or len(r) != 2 for r in table):
-                raise ConfigError(f"dsrc.pdr_table = {list(self.pdr_table)!r} is not allowed: expected a list of "
-                                  f"[distance_m, pdr] pairs, e.g. [[0, 0.7], [150, 0.7], [600, 0.1]]")
             d = np.array([r[0] for r in table])
             p = np.array([r[1] for r in table])
-            if not (np.all(np.isfinite(d)) and d[0] >= 0 and np.all(np.diff(d) > 0)):
+            if not (d[0] >= 0 and np.all(np.diff(d) > 0) and d[-1] <= MAX_TABLE_DISTANCE_M):
                 raise ConfigError(f"dsrc.pdr_table distances {d.tolist()} are not allowed: expected increasing "
-                                  f"distances >= 0 [m]")
+                                  f"distances in [0, {MAX_TABLE_DISTANCE_M:g}] [m]")
             if not np.all((p >= 0) & (p <= 1)):
                 raise ConfigError(f"dsrc.pdr_table PDRs {p.tolist()} are not allowed: expected values in [0, 1]")
         elif self.effective_range_m > self.max_range_m:

@@ -30,11 +30,39 @@ def test_default_pdr_curve_is_the_papers():
     (dict(pdr_table=[[100, 0.7], [50, 0.1]]), "increasing distances"),
     (dict(pdr_table=[[0, 1.7]]), "values in"),
     (dict(effective_range_m=700.0, max_range_m=600.0), "larger than dsrc.max_range_m"),
+    # distances beyond the largest reach (they size the delivery statistics)
+    (dict(pdr_table=[[0, 0.7], [1e300, 0.1]]), r"distances \[0.0, 1e\+300\] are not allowed: expected increasing "
+                                               r"distances in \[0, 100000\]"),
+    (dict(pdr_table=[[0, 0.7], [100_000.5, 0.1]]), "expected increasing distances in"),
+    # only real numbers: no strings, no bools, nothing infinite, no integer beyond a float
+    (dict(pdr_table=[["a", 0.7]]), r"^dsrc.pdr_table\[0\]\[0\] \(distance_m\) = 'a' is not allowed: expected a list of "
+                                   r"\[distance_m, pdr\] pairs of numbers, e.g. \[\[0, 0.7\]"),
+    (dict(pdr_table=[[0, True], [100, 0.5]]), r"^dsrc.pdr_table\[0\]\[1\] \(pdr\) = True is not allowed"),
+    (dict(pdr_table=[[0, 0.7], [100, "0.5"]]), r"^dsrc.pdr_table\[1\]\[1\] \(pdr\) = '0.5' is not allowed"),
+    (dict(pdr_table=[[0, 0.7], [float("inf"), 0.1]]), r"^dsrc.pdr_table\[1\]\[0\] \(distance_m\) = inf is not allowed"),
+    (dict(pdr_table=[[0, 0.7], [10**400, 0.1]]), r"= <an integer of 401 digits> is not allowed"),
+    (dict(pdr_table=[[0, 0.7], 100]), "is not allowed: expected a list of"),
 ])
 def test_bad_channel_settings_are_one_clear_line(kwargs, message):
     with pytest.raises(ConfigError, match=message) as err:
         DsrcConfig(**kwargs)
     assert "\n" not in str(err.value)
+
+
+def test_a_table_of_numbers_is_taken_as_floats_and_the_farthest_reach_is_binned():
+    from icl_sumo.comms.channel import DeliveryStats
+
+    cfg = DsrcConfig(pdr_table=[(0, np.float64(0.7)), [np.int64(100), 0.1], (100_000, 0)])
+    assert cfg.pdr_table == ((0.0, 0.7), (100.0, 0.1), (100_000.0, 0.0))
+    assert all(type(v) is float for row in cfg.pdr_table for v in row)
+    # the largest reach a setting allows: 4,000 bins of 25 m
+    assert DeliveryStats(cfg.reach_m).attempted.size == 4000
+    assert DeliveryStats(DsrcConfig(max_range_m=100_000.0).reach_m).attempted.size == 4000
+    # a larger reach (not a setting) widens the bins instead of allocating without bound
+    big = DeliveryStats(1e300)
+    assert big.attempted.size == DeliveryStats.MAX_BINS and big.bin_m == 1e296
+    with pytest.raises(ValueError, match="not a finite distance"):
+        DeliveryStats(float("inf"))
 
 
 def _crowd(n=120, size_m=900.0, seed=0):
