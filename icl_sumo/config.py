@@ -47,8 +47,10 @@ def shown(value: Any, limit: int = 120) -> str:
     print one of more than 4300 digits, and no setting takes one anyway).
     """
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 133:
-        digits = int(value.bit_length() * math.log10(2)) + 1
-        return f"<an integer of {digits} digits>"
+        n = abs(value)
+        digits = int((n.bit_length() - 1) * math.log10(2)) + 1  # the digits of 2^(bits-1), or one more
+        digits += n >= 10**digits
+        return f"<{'a negative' if value < 0 else 'an'} integer of {digits} digits>"
     try:
         text = repr(value)
     except ValueError:  # a list holding such an integer

@@ -20,6 +20,7 @@ import dataclasses
 import datetime
 import math
 import re
+import sys
 import tomllib
 import types
 import typing
@@ -29,7 +30,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .comms.config import DsrcConfig
-from .config import param
+from .config import param, shown
 from .errors import ConfigError
 from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig
 from .gnss.config import GnssConfig
@@ -66,7 +67,7 @@ class MetaConfig:
         # the name becomes a folder name under runs/: no separators, no '..', nothing hidden
         if not _SAFE_NAME.fullmatch(self.name):
             raise ConfigError(
-                f"scenario.name = {self.name!r} is not allowed: expected 1-100 letters, digits, '.', '_' or '-', "
+                f"scenario.name = {shown(self.name)} is not allowed: expected 1-100 letters, digits, '.', '_' or '-', "
                 f"starting with a letter or digit (it names the run folder under runs/)"
             )
 
@@ -91,6 +92,13 @@ class SumoConfig:
     time_to_teleport_s: float = param(300.0, lo=-1.0, hi=86400.0, doc="SUMO --time-to-teleport (-1: never)")
     routes: str = param("", doc="route file relative to the scenario folder; empty: generated from [demand]")
     extra_args: tuple = param((), doc="extra SUMO command-line arguments")
+
+    def __post_init__(self) -> None:
+        # numbers are passed on as their text (str(a)); one too long to write out is no argument
+        for i, a in enumerate(self.extra_args):
+            if isinstance(a, int) and not isinstance(a, bool) and a.bit_length() > 333:
+                raise ConfigError(f"sumo.extra_args[{i}] = {shown(a)} is not allowed: expected SUMO command-line "
+                                  f"arguments, e.g. [\"--max-depart-delay\", \"60\"]")
 
 
 @dataclass(frozen=True)
@@ -171,7 +179,7 @@ def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
     allowed = _describe_allowed(f, typ)
     if typ is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected true or false")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected true or false")
         return value
     if typ in (int, float):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -179,23 +187,26 @@ def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
             ok = False  # nan and inf: no setting means anything with them
         if typ is int and ok and isinstance(value, float):
             ok = value.is_integer()  # 3.0 is 3; an int is checked as an int, never through a float
+        what = allowed if typ is int else allowed.replace("a number", "a finite number", 1)
         if not ok:
-            finite = "" if typ is int else "a finite "
-            what = allowed.replace("a number", "a finite number", 1) if finite else allowed
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected {what}")
-        value = int(value) if typ is int else float(value)
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {what}")
         lo, hi = meta.get("lo"), meta.get("hi")
+        try:
+            value = int(value) if typ is int else float(value)
+        except OverflowError:  # an integer beyond the largest float: out of range (exact comparison) or not finite
+            if not ((lo is not None and value < lo) or (hi is not None and value > hi)):
+                raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {what}") from None
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise ConfigError(f"{key} = {value!r} is out of range: expected {allowed}")
+            raise ConfigError(f"{key} = {shown(value)} is out of range: expected {allowed}")
         return value
     if typ is str:
         if isinstance(value, (datetime.datetime, datetime.date, datetime.time)):
             # TOML reads 2015-10-07T11:30:00Z as a date-time: keep it as ISO text
             value = value.isoformat().replace("+00:00", "Z")
         if not isinstance(value, str):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected a string")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected a string")
         if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected {allowed}")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {allowed}")
         return value
     return value
 
@@ -215,7 +226,7 @@ def _check_value(key: str, value: Any, f: dataclasses.Field, hints: Mapping[str,
         origin = typing.get_origin(typ)
     if typ is tuple or origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected a list")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected a list")
         args = typing.get_args(typ)
         elem = args[0] if args else _element_type(f.default)
         if elem is None or elem is Ellipsis:
@@ -235,13 +246,13 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
         if key not in fields:
             where = f"[{prefix[:-1]}]" if prefix else "the top level"
             raise ConfigError(
-                f"unknown key {full!r}; keys allowed in {where}: {', '.join(sorted(fields))}"
+                f"unknown key {shown(full)}; keys allowed in {where}: {', '.join(sorted(fields))}"
             )
         f = fields[key]
         typ = hints.get(key)
         if dataclasses.is_dataclass(typ):
             if not isinstance(value, Mapping):
-                raise ConfigError(f"{full} must be a table [{full}], not {value!r}")
+                raise ConfigError(f"{full} must be a table [{full}], not {shown(value)}")
             kwargs[key] = _build(typ, value, f"{full}.")
         else:
             kwargs[key] = _check_value(full, value, f, hints)
@@ -253,17 +264,53 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
         raise ConfigError(f"[{prefix[:-1] or 'scenario'}]: {exc}") from exc
 
 
+#: Integers of up to this many digits are read (beyond Python's default 4,300) so that the
+#: loader can name the key and its range; a longer one is refused unread (reading is quadratic).
+_MAX_DIGITS = 100_000
+
+
+class _TooManyDigits(Exception):
+    """TOML text with an integer of more than :data:`_MAX_DIGITS` digits."""
+
+
+def _toml_loads(text: str) -> dict:
+    """``tomllib.loads``, reading integers of up to :data:`_MAX_DIGITS` digits (a
+    ``ValueError`` of Python's int conversion limit, not a TOML error, otherwise)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError as exc:
+        if "integer string conversion" not in str(exc):
+            raise
+    limit = sys.get_int_max_str_digits()
+    sys.set_int_max_str_digits(_MAX_DIGITS)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError as exc:
+        if "integer string conversion" not in str(exc):
+            raise
+        raise _TooManyDigits() from None
+    finally:
+        sys.set_int_max_str_digits(limit)
+
+
 def _parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
-        raise ConfigError(f"--set {text!r} is not of the form section.key=value")
+        raise ConfigError(f"--set {shown(text)} is not of the form section.key=value")
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"--set {text!r} has an empty key; write section.key=value")
+        raise ConfigError(f"--set {shown(text)} has an empty key; write section.key=value")
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        value = _toml_loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()  # a bare word: take it as a string
+    except _TooManyDigits:
+        raise ConfigError(f"--set {key}: the value is an integer of more than {_MAX_DIGITS} digits; no setting takes "
+                          f"one: give a value in the key's range (python -m icl_sumo show lists them)") from None
     return key.split("."), value
 
 
@@ -295,7 +342,7 @@ def _move_keys(data: dict) -> None:
         if new_key in target:
             raise ConfigError(f"{old} and {new} are both set; {old} moved to {new}: keep only {new}")
         target[new_key] = value
-        warnings.warn(f"{old} is now {new}; the value {value!r} was taken over (rename it: the old key goes "
+        warnings.warn(f"{old} is now {new}; the value {shown(value)} was taken over (rename it: the old key goes "
                       f"in the next release)", MovedKeyWarning, stacklevel=3)
 
 
@@ -336,9 +383,12 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         raise ConfigError(f"{file} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
                           f"a scenario is a TOML file: save it as UTF-8") from exc
     try:
-        data = tomllib.loads(text)
+        data = _toml_loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: not valid TOML ({exc}); fix the file") from exc
+    except _TooManyDigits:
+        raise ConfigError(f"{file} has an integer of more than {_MAX_DIGITS} digits; no setting takes one: fix the "
+                          f"file") from None
     _move_keys(data)  # the file's moved keys first, so that an override of the new key wins
     _apply_overrides(data, overrides)
     scenario = _build(Scenario, data, "")

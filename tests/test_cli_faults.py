@@ -400,6 +400,15 @@ CASES = [
     Case("PDR table with a bool and a quoted number", RUN + ["--set", 'dsrc.pdr_table=[[0,true],[100,"0.5"]]'], 2,
          r"^error: dsrc\.pdr_table\[0\]\[1\] \(pdr\) = True is not allowed: expected a list of \[distance_m, pdr\] pairs "
          r"of numbers", "absent"),
+    Case("integer of 5000 digits (--set)", RUN + ["--set", "estimation.n_particles=" + "9" * 5000], 2,
+         r"^error: estimation\.n_particles = <an integer of 5000 digits> is out of range: expected an integer in "
+         r"\[2, 100000\]$", "absent"),
+    Case("integer of 5000 digits (scenario.toml)", ["run", "{tmp}/sc", "--out", "{out}"], 2,
+         r"^error: seed = <an integer of 5000 digits> is out of range: expected an integer in \[0, 9223372036854775807\]$",
+         "absent", setup=_write("sc/scenario.toml", b"seed = " + b"9" * 5000 + b"\n")),
+    Case("integer beyond the largest float", RUN + ["--set", "traffic.penetration=" + "9" * 400], 2,
+         r"^error: traffic\.penetration = <an integer of 400 digits> is out of range: expected a number in \[0\.0, 1\.0\]$",
+         "absent"),
 ]
 
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
 from icl_sumo.errors import ConfigError
 from icl_sumo.scenario import load_scenario, scenario_to_dict, with_overrides
 
+LIMIT = sys.get_int_max_str_digits()
 ROOT_SCENARIOS = ["scenarios/rush_hour", "scenarios/crossroad4", "scenarios/stationary"]
 
 
@@ -52,14 +55,27 @@ def test_defaults_and_overrides(tmp_path):
         ("", ["sumo"], "--set 'sumo' is not of the form section.key=value"),
         ("[traffic\n", [], "not valid TOML"),
         ("traffic = 3\n", [], "traffic must be a table"),
+        # integers beyond a float, or beyond Python's 4300-digit limit of int('...'), in the file and in --set
+        ("", ["estimation.n_particles=" + "9" * 5000],
+         "estimation.n_particles = <an integer of 5000 digits> is out of range: expected an integer in [2, 100000]"),
+        ("seed = " + "9" * 5000 + "\n", [], "seed = <an integer of 5000 digits> is out of range: expected an integer in"),
+        ("", ["seed=0x" + "f" * 5000], "seed = <an integer of 6021 digits> is out of range"),
+        ("[gnss]\nnoise_sigma_m = " + "9" * 400 + "\n", [], "gnss.noise_sigma_m = <an integer of 400 digits> is "),
+        ("", ["gnss.noise_sigma_m=-" + "9" * 400], "gnss.noise_sigma_m = <a negative integer of 400 digits> is out of range"),
+        ("", ["sumo.extra_args=[" + "9" * 5000 + "]"], "sumo.extra_args[0] = <an integer of 5000 digits> is not allowed"),
+        ("", ["scenario.name=" + "9" * 5000], "scenario.name = <an integer of 5000 digits> is not allowed: expected a string"),
+        ("seed = " + "9" * 100_001 + "\n", [], "has an integer of more than 100000 digits; no setting takes one: fix the file"),
+        ("", ["seed=" + "9" * 100_001], "--set seed: the value is an integer of more than 100000 digits; no setting"),
     ],
+    ids=lambda v: v if not isinstance(v, str) or len(v) < 60 else f"{v[:20]}...({len(v)} chars)",
 )
 def test_bad_input_is_one_clear_line(tmp_path, text, overrides, expected):
     with pytest.raises(ConfigError) as err:
         load_scenario(_write(tmp_path, text), overrides)
     message = str(err.value)
     assert expected in message
-    assert "\n" not in message
+    assert "\n" not in message and len(message) < 1000
+    assert sys.get_int_max_str_digits() == LIMIT  # reading long integers lifts the limit only meanwhile
 
 
 @pytest.mark.filterwarnings("ignore::FutureWarning")  # the other moved keys of the case warn too
