@@ -32,7 +32,7 @@ from typing import Any, Mapping
 from .comms.config import DsrcConfig
 from .config import param, shown
 from .errors import ConfigError
-from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig
+from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .gnss.config import GnssConfig
 from .traffic.demand import DemandConfig
 
@@ -156,6 +156,10 @@ class Scenario:
     icl: IclConfig = field(default_factory=IclConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     folder: str = field(default=".", metadata={"internal": True})
+
+    def __post_init__(self) -> None:
+        # 'centralized' and 'icl' take their section's scope / rule: checked with those sections
+        check_distinct_mechanisms(self.estimation.mechanisms, self.centralized, self.icl)
 
 
 # ----------------------------------------------------------------------------- loading

@@ -409,6 +409,14 @@ CASES = [
     Case("integer beyond the largest float", RUN + ["--set", "traffic.penetration=" + "9" * 400], 2,
          r"^error: traffic\.penetration = <an integer of 400 digits> is out of range: expected a number in \[0\.0, 1\.0\]$",
          "absent"),
+    Case("mechanism listed twice", RUN + ["--set", 'estimation.mechanisms=["raw","icl","icl"]'], 2,
+         r"^error: estimation\.mechanisms = \['raw', 'icl', 'icl'\] lists 'icl' twice; list each mechanism once$", "absent"),
+    Case("raw listed twice", RUN + ["--set", 'estimation.mechanisms=["raw","raw"]'], 2,
+         r"^error: estimation\.mechanisms = \['raw', 'raw'\] lists 'raw' twice; list each mechanism once$", "absent"),
+    Case("one mechanism under two names", RUN + ["--set", 'estimation.mechanisms=["centralized","centralized:all"]'], 2,
+         r"^error: estimation\.mechanisms = \['centralized', 'centralized:all'\] runs 'centralized:all' twice, as "
+         r"'centralized' and 'centralized:all' \('centralized' takes centralized\.scope = 'all'\); list each mechanism "
+         r"once$", "absent"),
 ]
 
 

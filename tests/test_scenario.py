@@ -66,6 +66,14 @@ def test_defaults_and_overrides(tmp_path):
         ("", ["scenario.name=" + "9" * 5000], "scenario.name = <an integer of 5000 digits> is not allowed: expected a string"),
         ("seed = " + "9" * 100_001 + "\n", [], "has an integer of more than 100000 digits; no setting takes one: fix the file"),
         ("", ["seed=" + "9" * 100_001], "--set seed: the value is an integer of more than 100000 digits; no setting"),
+        # a mechanism listed twice, also under its two names ('centralized' takes centralized.scope)
+        ("", ['estimation.mechanisms=["raw","raw"]'], "estimation.mechanisms = ['raw', 'raw'] lists 'raw' twice; list each "
+                                                      "mechanism once"),
+        ("[centralized]\nscope = 'components'\n", ['estimation.mechanisms=["centralized","centralized:components"]'],
+         "runs 'centralized:components' twice, as 'centralized' and 'centralized:components' ('centralized' takes "
+         "centralized.scope = 'components'); list each mechanism once"),
+        ("", ['estimation.mechanisms=["icl:varmin","raw","icl"]'],
+         "runs 'icl:varmin' twice, as 'icl:varmin' and 'icl' ('icl' takes icl.rule = 'varmin')"),
     ],
     ids=lambda v: v if not isinstance(v, str) or len(v) < 60 else f"{v[:20]}...({len(v)} chars)",
 )

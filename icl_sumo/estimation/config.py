@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..config import param
+from ..errors import ConfigError
 
 #: Mechanism names: ``centralized`` takes ``centralized.scope`` and ``icl`` takes ``icl.rule``;
 #: the suffixed names pin them, so several run side by side.
@@ -163,6 +164,10 @@ class EstimationConfig:
         # (ranges and choices are checked by the scenario loader, from param())
         if isinstance(self.mechanisms, list):
             object.__setattr__(self, "mechanisms", tuple(self.mechanisms))
+        for i, name in enumerate(self.mechanisms):
+            if name in self.mechanisms[:i]:
+                raise ConfigError(f"estimation.mechanisms = {list(self.mechanisms)!r} lists {name!r} twice; list each "
+                                  f"mechanism once")
 
 
 @dataclass(frozen=True)
@@ -193,3 +198,34 @@ class IclConfig:
         "local", choices=("local", "network"),
         doc="varmin: each vehicle solves its own row (local) or one QP sees every vehicle (network; small studies)",
     )
+
+
+def resolved_mechanism(name: str, centralized: CentralizedConfig, icl: IclConfig) -> str:
+    """The mechanism ``name`` runs: ``centralized`` is ``centralized:<centralized.scope>``,
+    ``icl`` is ``icl:<icl.rule>``; every other name is itself."""
+    if name == "centralized":
+        return f"centralized:{centralized.scope}"
+    if name == "icl":
+        return f"icl:{icl.rule}"
+    return name
+
+
+def check_distinct_mechanisms(mechanisms, centralized: CentralizedConfig, icl: IclConfig) -> None:
+    """A :class:`ConfigError` if two of ``mechanisms`` run the same mechanism (``centralized``
+    and ``centralized:all`` with ``centralized.scope = "all"``, ``icl`` and ``icl:varmin`` with
+    ``icl.rule = "varmin"``): the same filter twice, under two names, in two sets of columns."""
+    seen: dict[str, str] = {}
+    for name in mechanisms:
+        runs = resolved_mechanism(name, centralized, icl)
+        if runs in seen:
+            first = seen[runs]
+            if first == name:
+                why = ""
+            else:
+                plain = first if first in ("centralized", "icl") else name
+                setting = (f"centralized.scope = {centralized.scope!r}" if plain == "centralized"
+                           else f"icl.rule = {icl.rule!r}")
+                why = f" ({plain!r} takes {setting})"
+            raise ConfigError(f"estimation.mechanisms = {list(mechanisms)!r} runs {runs!r} twice, as {first!r} and "
+                              f"{name!r}{why}; list each mechanism once")
+        seen[runs] = name

@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..keyed_random import hash64_of_ids
 from .centralized import CentralizedMechanism
-from .config import CentralizedConfig, EstimationConfig, IclConfig
+from .config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .decentralized import DecentralizedMechanism
 from .filters import ExactFilters, FastFilters
 from .icl import IclMechanism
@@ -119,8 +119,9 @@ class MechanismRunner:
             )
         self.config = config
         self.frame = frame
-        build = BuildContext(config, lane_map, frame, receiver, motion, centralized or CentralizedConfig(),
-                             icl or IclConfig())
+        centralized, icl = centralized or CentralizedConfig(), icl or IclConfig()
+        check_distinct_mechanisms(config.mechanisms, centralized, icl)
+        build = BuildContext(config, lane_map, frame, receiver, motion, centralized, icl)
         streams = dict(zip(REGISTRY, rng.spawn(len(REGISTRY))))
         self.mechanisms: dict = {}
         for name in config.mechanisms:

@@ -160,6 +160,28 @@ def test_a_mechanism_does_not_depend_on_the_others_beside_it(grid_lane_map, town
     assert list(REGISTRY)[:2] == ["centralized", "decentralized"]  # generator order: append only
 
 
+def test_a_mechanism_is_run_once():
+    """Two names of one mechanism ('centralized' is 'centralized:<scope>', 'icl' is
+    'icl:<rule>') are refused: the same filter twice, in two sets of columns."""
+    from icl_sumo.estimation.config import CentralizedConfig, EstimationConfig, IclConfig
+
+    rng = np.random.default_rng(0)
+    with pytest.raises(ConfigError, match=r"lists 'icl' twice; list each mechanism once"):
+        EstimationConfig(mechanisms=("raw", "icl", "icl"))
+    with pytest.raises(ConfigError, match=r"runs 'centralized:all' twice, as 'centralized' and 'centralized:all' "
+                                          r"\('centralized' takes centralized.scope = 'all'\)"):
+        MechanismRunner(EstimationConfig(mechanisms=("centralized", "centralized:all")), None, rng)
+    with pytest.raises(ConfigError, match=r"runs 'icl:random' twice, as 'icl:random' and 'icl' \('icl' takes icl.rule"):
+        MechanismRunner(EstimationConfig(mechanisms=("icl:random", "icl")), None, rng, icl=IclConfig(rule="random"))
+    # other scopes and rules are other mechanisms
+    for mechs, cen, icl in [(("centralized", "centralized:components"), "all", "varmin"),
+                            (("centralized", "centralized:all"), "components", "varmin"),
+                            (("icl", "icl:varmin", "icl:random"), "all", "max_degree")]:
+        runner = MechanismRunner(EstimationConfig(mechanisms=mechs), None, rng,
+                                 centralized=CentralizedConfig(scope=cen), icl=IclConfig(rule=icl))
+        assert list(runner.mechanisms) == list(mechs)
+
+
 def test_every_configurable_mechanism_is_registered():
     from icl_sumo.estimation.config import MECHANISMS
 
