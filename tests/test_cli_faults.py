@@ -239,6 +239,15 @@ def _summary_kept(ctx: Ctx) -> None:
     assert (ctx.out / "summary.csv").exists()
 
 
+def _finite_estimates(ctx: Ctx) -> None:
+    """Every row with a fix has finite positions and errors of every mechanism."""
+    table = pd.read_csv(ctx.out / "vehicles.csv")
+    fixed = table[table["n_sats"] >= 4]
+    cols = [c for c in table.columns if c.endswith(("_x_m", "_y_m", "_err_m"))]
+    assert len(fixed) > 0 and any(c.startswith("centralized_") for c in cols)
+    assert fixed[cols].notna().all().all(), fixed[cols].isna().sum()
+
+
 def _nothing_outside(ctx: Ctx) -> None:
     assert not (ctx.work / "runs").exists() and not (ctx.tmp / "evil").exists()
 
@@ -308,7 +317,7 @@ CASES = [
     Case("three satellites above the mask", RUN + ["--set", "gnss.elevation_mask_deg=60"], 2,
          r"^error: .*only 3 healthy satellite\(s\) .* above the 60 deg elevation mask", "absent"),
     Case("infinite noise", RUN + ["--set", "gnss.noise_sigma_m=inf"], 2,
-         r"^error: gnss\.noise_sigma_m = inf is not allowed: expected a finite number >= 0\.0$", "absent"),
+         r"^error: gnss\.noise_sigma_m = inf is not allowed: expected a finite number in \[0\.0, 30\.0\]$", "absent"),
     Case("NaN setting", RUN + ["--set", "sumo.duration_s=nan"], 2,
          r"^error: sumo\.duration_s = nan is not allowed: expected a finite number", "absent"),
     # --- 4: signals
@@ -417,6 +426,24 @@ CASES = [
          r"^error: estimation\.mechanisms = \['centralized', 'centralized:all'\] runs 'centralized:all' twice, as "
          r"'centralized' and 'centralized:all' \('centralized' takes centralized\.scope = 'all'\); list each mechanism "
          r"once$", "absent"),
+    Case("receiver velocity sigma 1e10", RUN + ["--set", "gnss.receiver.init_vel_sigma_mps=1e10"], 2,
+         r"^error: gnss\.receiver\.init_vel_sigma_mps = 10000000000\.0 is out of range: expected a number in "
+         r"\[0\.0, 100\.0\]$", "absent"),
+    Case("receiver noise 1e200", RUN + ["--set", "gnss.noise_sigma_m=1e200"], 2,
+         r"^error: gnss\.noise_sigma_m = 1e\+200 is out of range: expected a number in \[0\.0, 30\.0\]$", "absent"),
+    Case("satellite error 1e200", RUN + ["--set", "gnss.sat_clock_orbit_sigma_m=1e200"], 2,
+         r"^error: gnss\.sat_clock_orbit_sigma_m = 1e\+200 is out of range: expected a number in \[0\.0, 100\.0\]$",
+         "absent"),
+    Case("every GNSS error at its upper bound", RUN + [
+        "--set", 'estimation.mechanisms=["raw","centralized"]', "--set", "gnss.noise_sigma_m=30",
+        "--set", "gnss.multipath_sigma_m=50", "--set", "gnss.sat_clock_orbit_sigma_m=100",
+        "--set", "gnss.tropo_zenith_sigma_m=10", "--set", "gnss.gradient_sigma_m_per_km=10",
+        "--set", "gnss.common_scale=10", "--set", "gnss.noncommon_scale=10", "--set", "gnss.iono_residual_fraction=2",
+        "--set", "gnss.phase_noise_sigma_m=0.1", "--set", "gnss.rx_clock_h0=2e-17", "--set", "gnss.rx_clock_h_2=2e-18",
+        "--set", "gnss.rx_clock_bias0_sigma_m=3e5", "--set", "gnss.rx_clock_drift0_sigma_mps=3000",
+        "--set", "gnss.receiver.accel_psd_m2_s3=100", "--set", "gnss.receiver.clock_h0=2e-17",
+        "--set", "gnss.receiver.clock_h_2=2e-18", "--set", "gnss.receiver.init_vel_sigma_mps=100",
+        "--set", "gnss.receiver.init_drift_sigma_mps=3000"], 0, r"^results in ", "complete", check=_finite_estimates),
 ]
 
 

@@ -110,3 +110,30 @@ def test_moved_keys_still_work_for_one_release_with_a_warning(tmp_path):
 def test_missing_scenario_names_the_fix(tmp_path):
     with pytest.raises(ConfigError, match="give a folder with a scenario.toml"):
         load_scenario(tmp_path / "nope")
+
+
+def _numbers(cls, prefix=""):
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        typ = hints.get(f.name)
+        if dataclasses.is_dataclass(typ):
+            yield from _numbers(typ, f"{prefix}{f.name}.")
+        elif not f.metadata.get("internal") and (typ in (int, float) or typing.get_args(typ)[:1] in ((int,), (float,))):
+            yield f"{prefix}{f.name}", f
+
+
+def test_every_number_has_both_bounds():
+    """A number without an upper bound let 1e200 through to overflow the error model, or
+    1e10 to break a receiver's filter (gnss, gnss.receiver, demand)."""
+    from icl_sumo.scenario import Scenario
+
+    fields = dict(_numbers(Scenario))
+    assert "gnss.receiver.init_vel_sigma_mps" in fields and "estimation.n_particles" in fields
+    unbounded = [key for key, f in fields.items() if f.metadata.get("lo") is None or f.metadata.get("hi") is None]
+    assert not unbounded
+    for key, f in fields.items():  # every default inside its own range
+        for v in f.default if isinstance(f.default, tuple) else (f.default,):
+            assert f.metadata["lo"] <= v <= f.metadata["hi"], key

@@ -45,12 +45,20 @@ class ReceiverConfig:
     """
 
     kind: str = param("ekf", choices=("ekf", "wls"), doc="receiver solution: the paper's 6-state EKF or epoch-wise WLS")
-    accel_psd_m2_s3: float = param(1.0, lo=0.0, doc="EKF horizontal acceleration PSD per axis [m^2/s^3] (urban driving ~1)")
-    clock_h0: float = param(2e-19, lo=0.0, doc="EKF receiver clock Allan h0 (white frequency) [s]; TCXO 2e-19")
-    clock_h_2: float = param(2e-20, lo=0.0, doc="EKF receiver clock Allan h-2 (random-walk frequency) [1/s]; TCXO 2e-20")
-    init_vel_sigma_mps: float = param(15.0, lo=0.0, doc="EKF initial velocity 1-sigma [m/s]")
-    init_drift_sigma_mps: float = param(300.0, lo=0.0, doc="EKF initial clock drift 1-sigma [m/s] (~1 ppm)")
-    max_gap_s: float = param(5.0, lo=0.0, doc="a vehicle unseen for longer restarts from a WLS fix")
+    accel_psd_m2_s3: float = param(
+        1.0, lo=0.0, hi=100.0, doc="EKF horizontal acceleration PSD per axis [m^2/s^3] (urban driving ~1; at most 100)"
+    )
+    clock_h0: float = param(
+        2e-19, lo=0.0, hi=2e-17, doc="EKF receiver clock Allan h0 (white frequency) [s]; TCXO 2e-19 (at most 100 times)"
+    )
+    clock_h_2: float = param(
+        2e-20, lo=0.0, hi=2e-18, doc="EKF receiver clock Allan h-2 (random-walk frequency) [1/s]; TCXO 2e-20 (at most 100 times)"
+    )
+    init_vel_sigma_mps: float = param(15.0, lo=0.0, hi=100.0, doc="EKF initial velocity 1-sigma [m/s] (at most 100: 360 km/h)")
+    init_drift_sigma_mps: float = param(
+        300.0, lo=0.0, hi=3000.0, doc="EKF initial clock drift 1-sigma [m/s] (~1 ppm; at most 10 ppm, a plain crystal's)"
+    )
+    max_gap_s: float = param(5.0, lo=0.0, hi=3600.0, doc="a vehicle unseen for longer restarts from a WLS fix [s]")
     # A real automotive receiver outputs carrier-smoothed code (Hatch filter); 100 s is the
     # window of the SBAS receiver standard (RTCA DO-229). Measured on a receiver standing
     # in Ann Arbor with the common errors off (600 s at 10 Hz): its own fix error goes from
@@ -64,7 +72,14 @@ class ReceiverConfig:
 
 @dataclass(frozen=True)
 class GnssConfig:
-    """GNSS simulation settings. Simulated time ``t_s`` = 0 maps onto ``start_utc``."""
+    """GNSS simulation settings. Simulated time ``t_s`` = 0 maps onto ``start_utc``.
+
+    Every number has an upper bound (here and in :class:`ReceiverConfig`): generous, about
+    100 times the default or a physical limit, and small enough that the error model and the
+    receivers' filters stay finite (a sigma of 1e200 m overflowed, a 1e10 m/s initial
+    velocity sigma broke the EKF's Cholesky factor). The largest errors together (noise,
+    multipath and the satellites' at their bounds, both scales at 10) still give fixes.
+    """
 
     start_utc: str = param(
         "2015-10-07T11:30:00Z", doc="UTC of simulated t=0 (07:30 EDT = 11:30 UTC, inside gnss/brdc2800.15n)"
@@ -77,24 +92,36 @@ class GnssConfig:
     common_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every common (satellite) error")
     noncommon_scale: float = param(1.0, lo=0.0, hi=10.0, doc="multiplies every receiver noise / multipath error")
     # common errors
-    sat_clock_orbit_sigma_m: float = param(1.5, lo=0.0, doc="satellite clock+orbit residual 1-sigma [m] (SIS URE)")
-    sat_clock_orbit_tau_s: float = param(7200.0, lo=1.0, doc="its Gauss-Markov correlation time [s]")
-    iono_residual_fraction: float = param(1.0, lo=0.0, hi=2.0, doc="1-sigma iono residual as a fraction of Klobuchar")
-    iono_tau_s: float = param(1800.0, lo=1.0, doc="iono residual correlation time [s]")
-    tropo_zenith_sigma_m: float = param(0.2, lo=0.0, doc="troposphere zenith residual 1-sigma [m]")
-    tropo_tau_s: float = param(3600.0, lo=1.0, doc="troposphere residual correlation time [s]")
-    gradient_sigma_m_per_km: float = param(0.0, lo=0.0, doc="spatial gradient of the common error [m/km] (0 = uniform)")
-    # non-common errors
-    noise_sigma_m: float = param(0.3, lo=0.0, doc="white receiver code noise at zenith, 1-sigma [m]")
-    multipath_sigma_m: float = param(0.5, lo=0.0, doc="multipath at zenith, 1-sigma [m]")
-    multipath_tau_s: float = param(15.0, lo=0.01, doc="multipath Gauss-Markov correlation time [s]")
-    phase_noise_sigma_m: float = param(
-        0.005, lo=0.0, doc="carrier-phase noise at zenith, 1-sigma [m] (PLL jitter 1-2 mm plus phase multipath)"
+    sat_clock_orbit_sigma_m: float = param(
+        1.5, lo=0.0, hi=100.0, doc="satellite clock+orbit residual 1-sigma [m] (SIS URE; SPS <= 7.8 m 95 %)"
     )
-    rx_clock_h0: float = param(2e-19, lo=0.0, doc="true receiver clock Allan h0 [s] (TCXO)")
-    rx_clock_h_2: float = param(2e-20, lo=0.0, doc="true receiver clock Allan h-2 [1/s] (TCXO)")
-    rx_clock_bias0_sigma_m: float = param(3.0e4, lo=0.0, doc="initial receiver clock bias 1-sigma [m] (100 us)")
-    rx_clock_drift0_sigma_mps: float = param(100.0, lo=0.0, doc="initial receiver clock drift 1-sigma [m/s] (0.3 ppm)")
+    sat_clock_orbit_tau_s: float = param(7200.0, lo=1.0, hi=1e6, doc="its Gauss-Markov correlation time [s]")
+    iono_residual_fraction: float = param(1.0, lo=0.0, hi=2.0, doc="1-sigma iono residual as a fraction of Klobuchar")
+    iono_tau_s: float = param(1800.0, lo=1.0, hi=1e6, doc="iono residual correlation time [s]")
+    tropo_zenith_sigma_m: float = param(
+        0.2, lo=0.0, hi=10.0, doc="troposphere zenith residual 1-sigma [m] (the whole zenith delay is ~2.4 m)"
+    )
+    tropo_tau_s: float = param(3600.0, lo=1.0, hi=1e6, doc="troposphere residual correlation time [s]")
+    gradient_sigma_m_per_km: float = param(
+        0.0, lo=0.0, hi=10.0, doc="spatial gradient of the common error [m/km] (0 = uniform; storms: ~0.4)"
+    )
+    # non-common errors
+    noise_sigma_m: float = param(0.3, lo=0.0, hi=30.0, doc="white receiver code noise at zenith, 1-sigma [m]")
+    multipath_sigma_m: float = param(0.5, lo=0.0, hi=50.0, doc="multipath at zenith, 1-sigma [m]")
+    multipath_tau_s: float = param(15.0, lo=0.01, hi=3600.0, doc="multipath Gauss-Markov correlation time [s]")
+    phase_noise_sigma_m: float = param(
+        0.005, lo=0.0, hi=0.1,
+        doc="carrier-phase noise at zenith, 1-sigma [m] (PLL jitter 1-2 mm plus phase multipath; a PLL loses lock "
+            "well before half the 0.19 m wavelength)",
+    )
+    rx_clock_h0: float = param(2e-19, lo=0.0, hi=2e-17, doc="true receiver clock Allan h0 [s] (TCXO; at most 100 times)")
+    rx_clock_h_2: float = param(2e-20, lo=0.0, hi=2e-18, doc="true receiver clock Allan h-2 [1/s] (TCXO; at most 100 times)")
+    rx_clock_bias0_sigma_m: float = param(
+        3.0e4, lo=0.0, hi=3.0e5, doc="initial receiver clock bias 1-sigma [m] (100 us; at most 1 ms, where receivers steer it)"
+    )
+    rx_clock_drift0_sigma_mps: float = param(
+        100.0, lo=0.0, hi=3000.0, doc="initial receiver clock drift 1-sigma [m/s] (0.3 ppm; at most 10 ppm)"
+    )
     # each vehicle's own receiver solution
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
 

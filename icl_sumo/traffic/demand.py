@@ -83,10 +83,11 @@ _NO_LOCAL_TRIPS = ("highway.motorway", "highway.motorway_link", "highway.trunk",
 class DemandConfig:
     """Rush-hour demand (times in SUMO seconds; 0 s = 07:00 local time)."""
 
-    begin_s: float = param(0.0, lo=0.0, doc="first departure (0 s = 07:00)")
-    ramp_end_s: float = param(2700.0, lo=0.0, doc="rate reaches the peak (07:45)")
-    peak_end_s: float = param(4500.0, lo=0.0, doc="rate leaves the peak (08:15)")
-    end_s: float = param(7200.0, lo=1.0, doc="last departure; rate back to base (09:00)")
+    # times at most two days: the longest warm-up plus the longest measured period ([sumo])
+    begin_s: float = param(0.0, lo=0.0, hi=172_800.0, doc="first departure (0 s = 07:00)")
+    ramp_end_s: float = param(2700.0, lo=0.0, hi=172_800.0, doc="rate reaches the peak (07:45)")
+    peak_end_s: float = param(4500.0, lo=0.0, hi=172_800.0, doc="rate leaves the peak (08:15)")
+    end_s: float = param(7200.0, lo=1.0, hi=172_800.0, doc="last departure; rate back to base (09:00)")
     peak_veh_per_hour: float = param(6000.0, lo=0.0, hi=100000.0, doc="insertion rate at the peak")
     base_veh_per_hour: float = param(2000.0, lo=0.0, hi=100000.0, doc="insertion rate at begin_s and end_s")
     bin_s: float = param(60.0, lo=1.0, hi=3600.0, doc="width of the constant-rate bins")
