@@ -10,7 +10,10 @@ word is taken as a string).
 
 Keys that moved to another section (:data:`MOVED_KEYS`) still work for one release: the
 value goes to its new key and a :class:`MovedKeyWarning` says where (the command line
-prints it as one line).
+prints it as one line), or that an override of the new key replaced it (``--set`` wins over
+the file, a later ``--set`` over an earlier one). ``estimation.range_m`` (everyone within
+range) becomes ``dsrc.max_range_m``; below the default effective range, and with neither
+``dsrc.effective_range_m`` nor ``dsrc.pdr_table`` set, it lowers the effective range too.
 """
 
 from __future__ import annotations
@@ -327,8 +330,21 @@ def _merge(data: dict, path: list[str], value: Any) -> None:
     node[path[-1]] = value
 
 
-def _move_keys(data: dict) -> None:
-    """Carry the values of moved keys to their new place (in place), with a warning each."""
+@dataclass
+class _Move:
+    """A moved key's value carried to its new key: from where, and what replaced it later."""
+
+    old: str
+    new: str
+    value: Any
+    where: str  # "in the scenario file", "of --set estimation.range_m"
+    overridden_by: str | None = None  # the --set that replaced it
+
+
+def _move_keys(data: dict, where: str = "in the scenario") -> list[_Move]:
+    """Carry the values of moved keys to their new place (in place); the moves, for
+    :func:`_settle_moves` to warn about."""
+    moves = []
     for old, new in MOVED_KEYS.items():
         *sec, key = old.split(".")
         node = data
@@ -346,22 +362,61 @@ def _move_keys(data: dict) -> None:
         if new_key in target:
             raise ConfigError(f"{old} and {new} are both set; {old} moved to {new}: keep only {new}")
         target[new_key] = value
-        warnings.warn(f"{old} is now {new}; the value {shown(value)} was taken over (rename it: the old key goes "
-                      f"in the next release)", MovedKeyWarning, stacklevel=3)
+        moves.append(_Move(old, new, value, where))
+    return moves
 
 
-def _apply_overrides(data: dict, overrides) -> None:
-    """Merge ``section.key=value`` overrides into ``data``; an override of a moved key goes to
-    its new key (with the warning of :func:`_move_keys`)."""
+def _apply_overrides(data: dict, overrides, moves: list[_Move]) -> list[_Move]:
+    """Merge ``section.key=value`` overrides into ``data``, in order (a later one wins); an
+    override of a moved key goes to its new key. ``moves``: the data's own moves, marked
+    here when an override replaces their value; returned with the overrides' moves added."""
+    moves = list(moves)
     for text in overrides:
         keys, value = _parse_override(text)
         dotted = ".".join(keys)
+        move = None
         if dotted in MOVED_KEYS:
-            moved: dict = {}
-            _merge(moved, keys, value)
-            _move_keys(moved)
-            keys = MOVED_KEYS[dotted].split(".")
+            move = _Move(dotted, MOVED_KEYS[dotted], value, f"of --set {dotted}")
+            keys = move.new.split(".")
+        target = ".".join(keys)
+        for m in moves:
+            if m.new == target:
+                m.overridden_by = f"--set {dotted}={shown(value)}"
+        if move is not None:
+            moves.append(move)
         _merge(data, keys, value)
+    return moves
+
+
+def _settle_moves(data: dict, moves: list[_Move]) -> None:
+    """One warning per moved key that was used, saying truly what became of its value.
+
+    ``estimation.range_m`` meant "cooperate with everyone within range_m": when its value
+    becomes ``dsrc.max_range_m`` (MR) below the default effective range ER and neither ER nor
+    a PDR table is set, ER is lowered to it as well (ER may not exceed MR), and the warning
+    says so."""
+    for m in moves:
+        tail = "(rename it: the old key goes in the next release)"
+        if m.overridden_by is not None:
+            text = f"the value {shown(m.value)} {m.where} is not used: {m.overridden_by} overrides it"
+        else:
+            text = f"the value {shown(m.value)} was taken over"
+            if m.old == "estimation.range_m":
+                text += _clip_effective_range(data, m.value)
+        warnings.warn(f"{m.old} is now {m.new}; {text} {tail}", MovedKeyWarning, stacklevel=4)
+
+
+def _clip_effective_range(data: dict, range_m: Any) -> str:
+    dsrc = data.get("dsrc")
+    if not isinstance(dsrc, dict) or "effective_range_m" in dsrc or dsrc.get("pdr_table"):
+        return ""
+    default = DsrcConfig.__dataclass_fields__["effective_range_m"].default
+    if not (isinstance(range_m, (int, float)) and not isinstance(range_m, bool) and 0 <= range_m < default):
+        return ""  # nothing to lower, or a value the checks of dsrc.max_range_m refuse
+    dsrc["effective_range_m"] = range_m
+    return (f", and dsrc.effective_range_m is lowered from its default {default} to {shown(range_m)} (ER may not exceed "
+            f"MR): packets arrive with the PDR dsrc.pdr_inside_er up to {shown(range_m)} m, none beyond; to hear every "
+            f"packet within it, as estimation.range_m meant, also set dsrc.loss = false")
 
 
 def resolve_scenario_path(path: str | Path) -> Path:
@@ -393,8 +448,8 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     except _TooManyDigits:
         raise ConfigError(f"{file} has an integer of more than {_MAX_DIGITS} digits; no setting takes one: fix the "
                           f"file") from None
-    _move_keys(data)  # the file's moved keys first, so that an override of the new key wins
-    _apply_overrides(data, overrides)
+    moves = _move_keys(data, "in the scenario file")  # the file's moved keys first: an override wins
+    _settle_moves(data, _apply_overrides(data, overrides, moves))
     scenario = _build(Scenario, data, "")
     return dataclasses.replace(scenario, folder=str(file.parent.resolve()))
 
@@ -402,7 +457,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
 def scenario_from_dict(data: Mapping[str, Any], folder: str | Path = ".") -> Scenario:
     """Build a scenario from a mapping (as read from TOML); validated like a file."""
     data = copy.deepcopy(dict(data))
-    _move_keys(data)
+    _settle_moves(data, _move_keys(data))
     scenario = _build(Scenario, data, "")
     return dataclasses.replace(scenario, folder=str(Path(folder).resolve()))
 
@@ -410,7 +465,9 @@ def scenario_from_dict(data: Mapping[str, Any], folder: str | Path = ".") -> Sce
 def with_overrides(scenario: Scenario, overrides: list[str] | tuple[str, ...]) -> Scenario:
     """A copy of ``scenario`` with ``section.key=value`` overrides applied and validated."""
     data = scenario_to_dict(scenario)
-    _apply_overrides(data, overrides)
+    if scenario.dsrc.effective_range_m == DsrcConfig().effective_range_m:
+        del data["dsrc"]["effective_range_m"]  # the default: an override of estimation.range_m may lower it
+    _settle_moves(data, _apply_overrides(data, overrides, []))
     return scenario_from_dict(data, scenario.folder)
 
 

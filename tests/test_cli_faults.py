@@ -444,6 +444,13 @@ CASES = [
         "--set", "gnss.receiver.accel_psd_m2_s3=100", "--set", "gnss.receiver.clock_h0=2e-17",
         "--set", "gnss.receiver.clock_h_2=2e-18", "--set", "gnss.receiver.init_vel_sigma_mps=100",
         "--set", "gnss.receiver.init_drift_sigma_mps=3000"], 0, r"^results in ", "complete", check=_finite_estimates),
+    Case("moved range key below the default effective range", RUN + ["--set", "estimation.range_m=100"], 0,
+         r"^warning: estimation\.range_m is now dsrc\.max_range_m; the value 100 was taken over, and "
+         r"dsrc\.effective_range_m is lowered from its default 150\.0 to 100 \(ER may not exceed MR\)", "complete"),
+    Case("moved key in the file, its new key in --set", ["show", "{tmp}/sc", "--set", "dsrc.max_range_m=500"], 0,
+         r"^warning: estimation\.range_m is now dsrc\.max_range_m; the value 1000\.0 in the scenario file is not used: "
+         r"--set dsrc\.max_range_m=500 overrides it", "absent",
+         setup=_write("sc/scenario.toml", b"[estimation]\nrange_m = 1000.0\n")),
 ]
 
 

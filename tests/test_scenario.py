@@ -107,6 +107,62 @@ def test_moved_keys_still_work_for_one_release_with_a_warning(tmp_path):
         load_scenario(_write(tmp_path, ""), ["estimation.range_m=-3"])
 
 
+def _moved(tmp_path, text, overrides, builder=None):
+    """The scenario and the text of every MovedKeyWarning."""
+    import warnings
+
+    from icl_sumo.scenario import MovedKeyWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = builder() if builder else load_scenario(_write(tmp_path, text), overrides)
+    return sc, [str(w.message) for w in caught if issubclass(w.category, MovedKeyWarning)]
+
+
+def test_the_old_range_lowers_the_default_effective_range(tmp_path):
+    """estimation.range_m meant 'everyone within range': below the default ER (150 m) it used
+    to end in 'ER > MR'; now ER follows it, unless ER or a PDR table is set."""
+    sc, said = _moved(tmp_path, "", ["estimation.range_m=100"])
+    assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (100.0, 100.0)
+    assert said == ["estimation.range_m is now dsrc.max_range_m; the value 100 was taken over, and "
+                    "dsrc.effective_range_m is lowered from its default 150.0 to 100 (ER may not exceed MR): packets "
+                    "arrive with the PDR dsrc.pdr_inside_er up to 100 m, none beyond; to hear every packet within it, "
+                    "as estimation.range_m meant, also set dsrc.loss = false (rename it: the old key goes in the next "
+                    "release)"]
+    sc, _ = _moved(tmp_path, "[estimation]\nrange_m = 80\n", [])  # the same from the file
+    assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (80.0, 80.0)
+    sc, _ = _moved(tmp_path, "", [], lambda: with_overrides(load_scenario(_write(tmp_path, "")), ["estimation.range_m=90"]))
+    assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (90.0, 90.0)
+    # above the default ER, with a PDR table, or with ER set: ER is left alone
+    sc, said = _moved(tmp_path, "", ["estimation.range_m=400"])
+    assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (150.0, 400.0) and "lowered" not in said[0]
+    sc, said = _moved(tmp_path, "", ["estimation.range_m=100", "dsrc.pdr_table=[[0, 0.7], [100, 0.1]]"])
+    assert sc.dsrc.effective_range_m == 150.0 and sc.dsrc.reach_m == 100.0 and "lowered" not in said[0]
+    with pytest.raises(ConfigError, match="dsrc.effective_range_m = 120.0 is larger than dsrc.max_range_m = 100.0"):
+        _moved(tmp_path, "", ["estimation.range_m=100", "dsrc.effective_range_m=120"])
+
+
+def test_a_moved_keys_warning_says_which_value_is_used(tmp_path):
+    """--set wins over the file, a later --set over an earlier one; the warning says so."""
+    sc, said = _moved(tmp_path, "[estimation]\nrange_m = 1000.0\n", ["dsrc.max_range_m=500"])
+    assert sc.dsrc.max_range_m == 500.0
+    assert said == ["estimation.range_m is now dsrc.max_range_m; the value 1000.0 in the scenario file is not used: "
+                    "--set dsrc.max_range_m=500 overrides it (rename it: the old key goes in the next release)"]
+    sc, said = _moved(tmp_path, "", ["estimation.range_m=100", "dsrc.max_range_m=300"])
+    assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (150.0, 300.0)
+    assert said == ["estimation.range_m is now dsrc.max_range_m; the value 100 of --set estimation.range_m is not used: "
+                    "--set dsrc.max_range_m=300 overrides it (rename it: the old key goes in the next release)"]
+    sc, said = _moved(tmp_path, "", ["dsrc.max_range_m=300", "estimation.range_m=200"])
+    assert sc.dsrc.max_range_m == 200.0 and said[0].endswith("the value 200 was taken over (rename it: the old key goes "
+                                                             "in the next release)")
+    sc, said = _moved(tmp_path, "[gnss]\nkf_clock_h0 = 1e-19\n", ["gnss.kf_clock_h0=3e-19"])
+    assert sc.gnss.receiver.clock_h0 == 3e-19
+    assert said == ["gnss.kf_clock_h0 is now gnss.receiver.clock_h0; the value 1e-19 in the scenario file is not used: "
+                    "--set gnss.kf_clock_h0=3e-19 overrides it (rename it: the old key goes in the next release)",
+                    "gnss.kf_clock_h0 is now gnss.receiver.clock_h0; the value 3e-19 was taken over (rename it: the old "
+                    "key goes in the next release)"]
+
+
 def test_missing_scenario_names_the_fix(tmp_path):
     with pytest.raises(ConfigError, match="give a folder with a scenario.toml"):
         load_scenario(tmp_path / "nope")
