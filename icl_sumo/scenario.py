@@ -267,7 +267,7 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
         return cls(**kwargs)
     except ConfigError:
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # a section's own check that is not a ConfigError yet
         raise ConfigError(f"[{prefix[:-1] or 'scenario'}]: {exc}") from exc
 
 
@@ -343,7 +343,7 @@ class _Move:
 
 def _move_keys(data: dict, where: str = "in the scenario") -> list[_Move]:
     """Carry the values of moved keys to their new place (in place); the moves, for
-    :func:`_settle_moves` to warn about."""
+    :func:`_build_settled` to warn about."""
     moves = []
     for old, new in MOVED_KEYS.items():
         *sec, key = old.split(".")
@@ -388,22 +388,34 @@ def _apply_overrides(data: dict, overrides, moves: list[_Move]) -> list[_Move]:
     return moves
 
 
-def _settle_moves(data: dict, moves: list[_Move]) -> None:
-    """One warning per moved key that was used, saying truly what became of its value.
+def _build_settled(data: dict, moves: list[_Move]) -> Scenario:
+    """The scenario of ``data``, whose moved keys were ``moves``; then one warning per move,
+    saying truly what became of its value. If the scenario is refused, its one-line error
+    names the moved keys instead (a user error is one line).
 
     ``estimation.range_m`` meant "cooperate with everyone within range_m": when its value
     becomes ``dsrc.max_range_m`` (MR) below the default effective range ER and neither ER nor
     a PDR table is set, ER is lowered to it as well (ER may not exceed MR), and the warning
     says so."""
+    texts = []
     for m in moves:
-        tail = "(rename it: the old key goes in the next release)"
         if m.overridden_by is not None:
-            text = f"the value {shown(m.value)} {m.where} is not used: {m.overridden_by} overrides it"
+            texts.append(f"the value {shown(m.value)} {m.where} is not used: {m.overridden_by} overrides it")
         else:
-            text = f"the value {shown(m.value)} was taken over"
-            if m.old == "estimation.range_m":
-                text += _clip_effective_range(data, m.value)
-        warnings.warn(f"{m.old} is now {m.new}; {text} {tail}", MovedKeyWarning, stacklevel=4)
+            lowered = _clip_effective_range(data, m.value) if m.old == "estimation.range_m" else ""
+            texts.append(f"the value {shown(m.value)} was taken over{lowered}")
+    try:
+        scenario = _build(Scenario, data, "")
+    except ConfigError as exc:
+        used = [m for m in moves if m.overridden_by is None]
+        if not used:
+            raise
+        renamed = "; ".join(f"{m.old} is now {m.new}" for m in used)
+        raise ConfigError(f"{exc} ({renamed}: rename it, the old key goes in the next release)") from exc
+    for m, text in zip(moves, texts):
+        warnings.warn(f"{m.old} is now {m.new}; {text} (rename it: the old key goes in the next release)",
+                      MovedKeyWarning, stacklevel=3)
+    return scenario
 
 
 def _clip_effective_range(data: dict, range_m: Any) -> str:
@@ -449,16 +461,14 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         raise ConfigError(f"{file} has an integer of more than {_MAX_DIGITS} digits; no setting takes one: fix the "
                           f"file") from None
     moves = _move_keys(data, "in the scenario file")  # the file's moved keys first: an override wins
-    _settle_moves(data, _apply_overrides(data, overrides, moves))
-    scenario = _build(Scenario, data, "")
+    scenario = _build_settled(data, _apply_overrides(data, overrides, moves))
     return dataclasses.replace(scenario, folder=str(file.parent.resolve()))
 
 
 def scenario_from_dict(data: Mapping[str, Any], folder: str | Path = ".") -> Scenario:
     """Build a scenario from a mapping (as read from TOML); validated like a file."""
     data = copy.deepcopy(dict(data))
-    _settle_moves(data, _move_keys(data))
-    scenario = _build(Scenario, data, "")
+    scenario = _build_settled(data, _move_keys(data))
     return dataclasses.replace(scenario, folder=str(Path(folder).resolve()))
 
 
@@ -467,8 +477,7 @@ def with_overrides(scenario: Scenario, overrides: list[str] | tuple[str, ...]) -
     data = scenario_to_dict(scenario)
     if scenario.dsrc.effective_range_m == DsrcConfig().effective_range_m:
         del data["dsrc"]["effective_range_m"]  # the default: an override of estimation.range_m may lower it
-    _settle_moves(data, _apply_overrides(data, overrides, []))
-    return scenario_from_dict(data, scenario.folder)
+    return dataclasses.replace(_build_settled(data, _apply_overrides(data, overrides, [])), folder=scenario.folder)
 
 
 def scenario_to_dict(obj: Any) -> Any:

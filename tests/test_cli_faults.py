@@ -451,6 +451,9 @@ CASES = [
          r"^warning: estimation\.range_m is now dsrc\.max_range_m; the value 1000\.0 in the scenario file is not used: "
          r"--set dsrc\.max_range_m=500 overrides it", "absent",
          setup=_write("sc/scenario.toml", b"[estimation]\nrange_m = 1000.0\n")),
+    Case("moved key with a refused value", RUN + ["--set", "estimation.range_m=-3"], 2,
+         r"^error: dsrc\.max_range_m = -3\.0 is out of range: expected a number in \[0\.0, 100000\.0\] "
+         r"\(estimation\.range_m is now dsrc\.max_range_m: rename it, the old key goes in the next release\)$", "absent"),
 ]
 
 

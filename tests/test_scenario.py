@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 
 import pytest
 
@@ -102,15 +103,17 @@ def test_moved_keys_still_work_for_one_release_with_a_warning(tmp_path):
     with pytest.warns(MovedKeyWarning):
         sc = load_scenario(_write(tmp_path, "[dsrc]\nmax_range_m = 1000.0\n"), ["estimation.range_m=700"])
     assert sc.dsrc.max_range_m == 700.0
-    # a moved key still gets the new key's checks
-    with pytest.raises(ConfigError, match=r"dsrc.max_range_m = -3.0 is out of range"), pytest.warns(MovedKeyWarning):
-        load_scenario(_write(tmp_path, ""), ["estimation.range_m=-3"])
+    # a moved key still gets the new key's checks; the one-line error names the move (no warning then)
+    with pytest.raises(ConfigError, match=r"^dsrc.max_range_m = -3.0 is out of range: expected a number in \[0.0, "
+                                          r"100000.0\] \(estimation.range_m is now dsrc.max_range_m: rename it, the old "
+                                          r"key goes in the next release\)$"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", MovedKeyWarning)
+            load_scenario(_write(tmp_path, ""), ["estimation.range_m=-3"])
 
 
 def _moved(tmp_path, text, overrides, builder=None):
     """The scenario and the text of every MovedKeyWarning."""
-    import warnings
-
     from icl_sumo.scenario import MovedKeyWarning
 
     with warnings.catch_warnings(record=True) as caught:
@@ -138,7 +141,8 @@ def test_the_old_range_lowers_the_default_effective_range(tmp_path):
     assert (sc.dsrc.effective_range_m, sc.dsrc.max_range_m) == (150.0, 400.0) and "lowered" not in said[0]
     sc, said = _moved(tmp_path, "", ["estimation.range_m=100", "dsrc.pdr_table=[[0, 0.7], [100, 0.1]]"])
     assert sc.dsrc.effective_range_m == 150.0 and sc.dsrc.reach_m == 100.0 and "lowered" not in said[0]
-    with pytest.raises(ConfigError, match="dsrc.effective_range_m = 120.0 is larger than dsrc.max_range_m = 100.0"):
+    with pytest.raises(ConfigError, match=r"dsrc.effective_range_m = 120.0 is larger than dsrc.max_range_m = 100.0; "
+                                          r"fix: set ER <= MR \(estimation.range_m is now dsrc.max_range_m: rename it"):
         _moved(tmp_path, "", ["estimation.range_m=100", "dsrc.effective_range_m=120"])
 
 
