@@ -10,7 +10,10 @@ word is taken as a string).
 
 Keys that moved to another section (:data:`MOVED_KEYS`) still work for one release: the
 value goes to its new key and a :class:`MovedKeyWarning` says where (the command line
-prints it as one line).
+prints it as one line), or that an override of the new key replaced it (``--set`` wins over
+the file, a later ``--set`` over an earlier one). ``estimation.range_m`` (everyone within
+range) becomes ``dsrc.max_range_m``; below the default effective range, and with neither
+``dsrc.effective_range_m`` nor ``dsrc.pdr_table`` set, it lowers the effective range too.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import dataclasses
 import datetime
 import math
 import re
+import sys
 import tomllib
 import types
 import typing
@@ -29,9 +33,9 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .comms.config import DsrcConfig
-from .config import param
+from .config import param, shown
 from .errors import ConfigError
-from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig
+from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .gnss.config import GnssConfig
 from .traffic.demand import DemandConfig
 
@@ -66,7 +70,7 @@ class MetaConfig:
         # the name becomes a folder name under runs/: no separators, no '..', nothing hidden
         if not _SAFE_NAME.fullmatch(self.name):
             raise ConfigError(
-                f"scenario.name = {self.name!r} is not allowed: expected 1-100 letters, digits, '.', '_' or '-', "
+                f"scenario.name = {shown(self.name)} is not allowed: expected 1-100 letters, digits, '.', '_' or '-', "
                 f"starting with a letter or digit (it names the run folder under runs/)"
             )
 
@@ -91,6 +95,13 @@ class SumoConfig:
     time_to_teleport_s: float = param(300.0, lo=-1.0, hi=86400.0, doc="SUMO --time-to-teleport (-1: never)")
     routes: str = param("", doc="route file relative to the scenario folder; empty: generated from [demand]")
     extra_args: tuple = param((), doc="extra SUMO command-line arguments")
+
+    def __post_init__(self) -> None:
+        # numbers are passed on as their text (str(a)); one too long to write out is no argument
+        for i, a in enumerate(self.extra_args):
+            if isinstance(a, int) and not isinstance(a, bool) and a.bit_length() > 333:
+                raise ConfigError(f"sumo.extra_args[{i}] = {shown(a)} is not allowed: expected SUMO command-line "
+                                  f"arguments, e.g. [\"--max-depart-delay\", \"60\"]")
 
 
 @dataclass(frozen=True)
@@ -149,6 +160,10 @@ class Scenario:
     output: OutputConfig = field(default_factory=OutputConfig)
     folder: str = field(default=".", metadata={"internal": True})
 
+    def __post_init__(self) -> None:
+        # 'centralized' and 'icl' take their section's scope / rule: checked with those sections
+        check_distinct_mechanisms(self.estimation.mechanisms, self.centralized, self.icl)
+
 
 # ----------------------------------------------------------------------------- loading
 def _describe_allowed(f: dataclasses.Field, typ: Any) -> str:
@@ -171,7 +186,7 @@ def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
     allowed = _describe_allowed(f, typ)
     if typ is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected true or false")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected true or false")
         return value
     if typ in (int, float):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -179,23 +194,26 @@ def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
             ok = False  # nan and inf: no setting means anything with them
         if typ is int and ok and isinstance(value, float):
             ok = value.is_integer()  # 3.0 is 3; an int is checked as an int, never through a float
+        what = allowed if typ is int else allowed.replace("a number", "a finite number", 1)
         if not ok:
-            finite = "" if typ is int else "a finite "
-            what = allowed.replace("a number", "a finite number", 1) if finite else allowed
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected {what}")
-        value = int(value) if typ is int else float(value)
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {what}")
         lo, hi = meta.get("lo"), meta.get("hi")
+        try:
+            value = int(value) if typ is int else float(value)
+        except OverflowError:  # an integer beyond the largest float: out of range (exact comparison) or not finite
+            if not ((lo is not None and value < lo) or (hi is not None and value > hi)):
+                raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {what}") from None
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise ConfigError(f"{key} = {value!r} is out of range: expected {allowed}")
+            raise ConfigError(f"{key} = {shown(value)} is out of range: expected {allowed}")
         return value
     if typ is str:
         if isinstance(value, (datetime.datetime, datetime.date, datetime.time)):
             # TOML reads 2015-10-07T11:30:00Z as a date-time: keep it as ISO text
             value = value.isoformat().replace("+00:00", "Z")
         if not isinstance(value, str):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected a string")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected a string")
         if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected {allowed}")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected {allowed}")
         return value
     return value
 
@@ -215,7 +233,7 @@ def _check_value(key: str, value: Any, f: dataclasses.Field, hints: Mapping[str,
         origin = typing.get_origin(typ)
     if typ is tuple or origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} = {value!r} is not allowed: expected a list")
+            raise ConfigError(f"{key} = {shown(value)} is not allowed: expected a list")
         args = typing.get_args(typ)
         elem = args[0] if args else _element_type(f.default)
         if elem is None or elem is Ellipsis:
@@ -235,13 +253,13 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
         if key not in fields:
             where = f"[{prefix[:-1]}]" if prefix else "the top level"
             raise ConfigError(
-                f"unknown key {full!r}; keys allowed in {where}: {', '.join(sorted(fields))}"
+                f"unknown key {shown(full)}; keys allowed in {where}: {', '.join(sorted(fields))}"
             )
         f = fields[key]
         typ = hints.get(key)
         if dataclasses.is_dataclass(typ):
             if not isinstance(value, Mapping):
-                raise ConfigError(f"{full} must be a table [{full}], not {value!r}")
+                raise ConfigError(f"{full} must be a table [{full}], not {shown(value)}")
             kwargs[key] = _build(typ, value, f"{full}.")
         else:
             kwargs[key] = _check_value(full, value, f, hints)
@@ -249,21 +267,57 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
         return cls(**kwargs)
     except ConfigError:
         raise
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # a section's own check that is not a ConfigError yet
         raise ConfigError(f"[{prefix[:-1] or 'scenario'}]: {exc}") from exc
+
+
+#: Integers of up to this many digits are read (beyond Python's default 4,300) so that the
+#: loader can name the key and its range; a longer one is refused unread (reading is quadratic).
+_MAX_DIGITS = 100_000
+
+
+class _TooManyDigits(Exception):
+    """TOML text with an integer of more than :data:`_MAX_DIGITS` digits."""
+
+
+def _toml_loads(text: str) -> dict:
+    """``tomllib.loads``, reading integers of up to :data:`_MAX_DIGITS` digits (a
+    ``ValueError`` of Python's int conversion limit, not a TOML error, otherwise)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError as exc:
+        if "integer string conversion" not in str(exc):
+            raise
+    limit = sys.get_int_max_str_digits()
+    sys.set_int_max_str_digits(_MAX_DIGITS)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError as exc:
+        if "integer string conversion" not in str(exc):
+            raise
+        raise _TooManyDigits() from None
+    finally:
+        sys.set_int_max_str_digits(limit)
 
 
 def _parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
-        raise ConfigError(f"--set {text!r} is not of the form section.key=value")
+        raise ConfigError(f"--set {shown(text)} is not of the form section.key=value")
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"--set {text!r} has an empty key; write section.key=value")
+        raise ConfigError(f"--set {shown(text)} has an empty key; write section.key=value")
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        value = _toml_loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()  # a bare word: take it as a string
+    except _TooManyDigits:
+        raise ConfigError(f"--set {key}: the value is an integer of more than {_MAX_DIGITS} digits; no setting takes "
+                          f"one: give a value in the key's range (python -m icl_sumo show lists them)") from None
     return key.split("."), value
 
 
@@ -276,8 +330,21 @@ def _merge(data: dict, path: list[str], value: Any) -> None:
     node[path[-1]] = value
 
 
-def _move_keys(data: dict) -> None:
-    """Carry the values of moved keys to their new place (in place), with a warning each."""
+@dataclass
+class _Move:
+    """A moved key's value carried to its new key: from where, and what replaced it later."""
+
+    old: str
+    new: str
+    value: Any
+    where: str  # "in the scenario file", "of --set estimation.range_m"
+    overridden_by: str | None = None  # the --set that replaced it
+
+
+def _move_keys(data: dict, where: str = "in the scenario") -> list[_Move]:
+    """Carry the values of moved keys to their new place (in place); the moves, for
+    :func:`_build_settled` to warn about."""
+    moves = []
     for old, new in MOVED_KEYS.items():
         *sec, key = old.split(".")
         node = data
@@ -295,22 +362,73 @@ def _move_keys(data: dict) -> None:
         if new_key in target:
             raise ConfigError(f"{old} and {new} are both set; {old} moved to {new}: keep only {new}")
         target[new_key] = value
-        warnings.warn(f"{old} is now {new}; the value {value!r} was taken over (rename it: the old key goes "
-                      f"in the next release)", MovedKeyWarning, stacklevel=3)
+        moves.append(_Move(old, new, value, where))
+    return moves
 
 
-def _apply_overrides(data: dict, overrides) -> None:
-    """Merge ``section.key=value`` overrides into ``data``; an override of a moved key goes to
-    its new key (with the warning of :func:`_move_keys`)."""
+def _apply_overrides(data: dict, overrides, moves: list[_Move]) -> list[_Move]:
+    """Merge ``section.key=value`` overrides into ``data``, in order (a later one wins); an
+    override of a moved key goes to its new key. ``moves``: the data's own moves, marked
+    here when an override replaces their value; returned with the overrides' moves added."""
+    moves = list(moves)
     for text in overrides:
         keys, value = _parse_override(text)
         dotted = ".".join(keys)
+        move = None
         if dotted in MOVED_KEYS:
-            moved: dict = {}
-            _merge(moved, keys, value)
-            _move_keys(moved)
-            keys = MOVED_KEYS[dotted].split(".")
+            move = _Move(dotted, MOVED_KEYS[dotted], value, f"of --set {dotted}")
+            keys = move.new.split(".")
+        target = ".".join(keys)
+        for m in moves:
+            if m.new == target:
+                m.overridden_by = f"--set {dotted}={shown(value)}"
+        if move is not None:
+            moves.append(move)
         _merge(data, keys, value)
+    return moves
+
+
+def _build_settled(data: dict, moves: list[_Move]) -> Scenario:
+    """The scenario of ``data``, whose moved keys were ``moves``; then one warning per move,
+    saying truly what became of its value. If the scenario is refused, its one-line error
+    names the moved keys instead (a user error is one line).
+
+    ``estimation.range_m`` meant "cooperate with everyone within range_m": when its value
+    becomes ``dsrc.max_range_m`` (MR) below the default effective range ER and neither ER nor
+    a PDR table is set, ER is lowered to it as well (ER may not exceed MR), and the warning
+    says so."""
+    texts = []
+    for m in moves:
+        if m.overridden_by is not None:
+            texts.append(f"the value {shown(m.value)} {m.where} is not used: {m.overridden_by} overrides it")
+        else:
+            lowered = _clip_effective_range(data, m.value) if m.old == "estimation.range_m" else ""
+            texts.append(f"the value {shown(m.value)} was taken over{lowered}")
+    try:
+        scenario = _build(Scenario, data, "")
+    except ConfigError as exc:
+        used = [m for m in moves if m.overridden_by is None]
+        if not used:
+            raise
+        renamed = "; ".join(f"{m.old} is now {m.new}" for m in used)
+        raise ConfigError(f"{exc} ({renamed}: rename it, the old key goes in the next release)") from exc
+    for m, text in zip(moves, texts):
+        warnings.warn(f"{m.old} is now {m.new}; {text} (rename it: the old key goes in the next release)",
+                      MovedKeyWarning, stacklevel=3)
+    return scenario
+
+
+def _clip_effective_range(data: dict, range_m: Any) -> str:
+    dsrc = data.get("dsrc")
+    if not isinstance(dsrc, dict) or "effective_range_m" in dsrc or dsrc.get("pdr_table"):
+        return ""
+    default = DsrcConfig.__dataclass_fields__["effective_range_m"].default
+    if not (isinstance(range_m, (int, float)) and not isinstance(range_m, bool) and 0 <= range_m < default):
+        return ""  # nothing to lower, or a value the checks of dsrc.max_range_m refuse
+    dsrc["effective_range_m"] = range_m
+    return (f", and dsrc.effective_range_m is lowered from its default {default} to {shown(range_m)} (ER may not exceed "
+            f"MR): packets arrive with the PDR dsrc.pdr_inside_er up to {shown(range_m)} m, none beyond; to hear every "
+            f"packet within it, as estimation.range_m meant, also set dsrc.loss = false")
 
 
 def resolve_scenario_path(path: str | Path) -> Path:
@@ -336,28 +454,30 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         raise ConfigError(f"{file} is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
                           f"a scenario is a TOML file: save it as UTF-8") from exc
     try:
-        data = tomllib.loads(text)
+        data = _toml_loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: not valid TOML ({exc}); fix the file") from exc
-    _move_keys(data)  # the file's moved keys first, so that an override of the new key wins
-    _apply_overrides(data, overrides)
-    scenario = _build(Scenario, data, "")
+    except _TooManyDigits:
+        raise ConfigError(f"{file} has an integer of more than {_MAX_DIGITS} digits; no setting takes one: fix the "
+                          f"file") from None
+    moves = _move_keys(data, "in the scenario file")  # the file's moved keys first: an override wins
+    scenario = _build_settled(data, _apply_overrides(data, overrides, moves))
     return dataclasses.replace(scenario, folder=str(file.parent.resolve()))
 
 
 def scenario_from_dict(data: Mapping[str, Any], folder: str | Path = ".") -> Scenario:
     """Build a scenario from a mapping (as read from TOML); validated like a file."""
     data = copy.deepcopy(dict(data))
-    _move_keys(data)
-    scenario = _build(Scenario, data, "")
+    scenario = _build_settled(data, _move_keys(data))
     return dataclasses.replace(scenario, folder=str(Path(folder).resolve()))
 
 
 def with_overrides(scenario: Scenario, overrides: list[str] | tuple[str, ...]) -> Scenario:
     """A copy of ``scenario`` with ``section.key=value`` overrides applied and validated."""
     data = scenario_to_dict(scenario)
-    _apply_overrides(data, overrides)
-    return scenario_from_dict(data, scenario.folder)
+    if scenario.dsrc.effective_range_m == DsrcConfig().effective_range_m:
+        del data["dsrc"]["effective_range_m"]  # the default: an override of estimation.range_m may lower it
+    return dataclasses.replace(_build_settled(data, _apply_overrides(data, overrides, [])), folder=scenario.folder)
 
 
 def scenario_to_dict(obj: Any) -> Any:

@@ -239,6 +239,15 @@ def _summary_kept(ctx: Ctx) -> None:
     assert (ctx.out / "summary.csv").exists()
 
 
+def _finite_estimates(ctx: Ctx) -> None:
+    """Every row with a fix has finite positions and errors of every mechanism."""
+    table = pd.read_csv(ctx.out / "vehicles.csv")
+    fixed = table[table["n_sats"] >= 4]
+    cols = [c for c in table.columns if c.endswith(("_x_m", "_y_m", "_err_m"))]
+    assert len(fixed) > 0 and any(c.startswith("centralized_") for c in cols)
+    assert fixed[cols].notna().all().all(), fixed[cols].isna().sum()
+
+
 def _nothing_outside(ctx: Ctx) -> None:
     assert not (ctx.work / "runs").exists() and not (ctx.tmp / "evil").exists()
 
@@ -308,7 +317,7 @@ CASES = [
     Case("three satellites above the mask", RUN + ["--set", "gnss.elevation_mask_deg=60"], 2,
          r"^error: .*only 3 healthy satellite\(s\) .* above the 60 deg elevation mask", "absent"),
     Case("infinite noise", RUN + ["--set", "gnss.noise_sigma_m=inf"], 2,
-         r"^error: gnss\.noise_sigma_m = inf is not allowed: expected a finite number >= 0\.0$", "absent"),
+         r"^error: gnss\.noise_sigma_m = inf is not allowed: expected a finite number in \[0\.0, 30\.0\]$", "absent"),
     Case("NaN setting", RUN + ["--set", "sumo.duration_s=nan"], 2,
          r"^error: sumo\.duration_s = nan is not allowed: expected a finite number", "absent"),
     # --- 4: signals
@@ -390,6 +399,61 @@ CASES = [
     Case("bad SUMO option value (SUMO does not start)", RUN + ["--set", "sumo.warmup_s=0", "--set",
                                                                'sumo.extra_args=["--max-depart-delay","abc"]'], 2,
          r"^error: SUMO did not start \(Invalid Number Format \(double\) abc\); fix: check sumo\.extra_args", "absent"),
+    # --- 10: settings that used to crash a run or to be taken silently
+    Case("PDR table distance beyond 100 km", RUN + ["--set", "dsrc.pdr_table=[[0,0.7],[1e300,0.1]]"], 2,
+         r"^error: dsrc\.pdr_table distances \[0\.0, 1e\+300\] are not allowed: expected increasing distances in "
+         r"\[0, 100000\] \[m\]$", "absent"),
+    Case("PDR table of strings", RUN + ["--set", 'dsrc.pdr_table=[["a",0.7]]'], 2,
+         r"^error: dsrc\.pdr_table\[0\]\[0\] \(distance_m\) = 'a' is not allowed: expected a list of \[distance_m, pdr\] "
+         r"pairs of numbers, e\.g\. \[\[0, 0\.7\], \[150, 0\.7\], \[600, 0\.1\]\]$", "absent"),
+    Case("PDR table with a bool and a quoted number", RUN + ["--set", 'dsrc.pdr_table=[[0,true],[100,"0.5"]]'], 2,
+         r"^error: dsrc\.pdr_table\[0\]\[1\] \(pdr\) = True is not allowed: expected a list of \[distance_m, pdr\] pairs "
+         r"of numbers", "absent"),
+    Case("integer of 5000 digits (--set)", RUN + ["--set", "estimation.n_particles=" + "9" * 5000], 2,
+         r"^error: estimation\.n_particles = <an integer of 5000 digits> is out of range: expected an integer in "
+         r"\[2, 100000\]$", "absent"),
+    Case("integer of 5000 digits (scenario.toml)", ["run", "{tmp}/sc", "--out", "{out}"], 2,
+         r"^error: seed = <an integer of 5000 digits> is out of range: expected an integer in \[0, 9223372036854775807\]$",
+         "absent", setup=_write("sc/scenario.toml", b"seed = " + b"9" * 5000 + b"\n")),
+    Case("integer beyond the largest float", RUN + ["--set", "traffic.penetration=" + "9" * 400], 2,
+         r"^error: traffic\.penetration = <an integer of 400 digits> is out of range: expected a number in \[0\.0, 1\.0\]$",
+         "absent"),
+    Case("mechanism listed twice", RUN + ["--set", 'estimation.mechanisms=["raw","icl","icl"]'], 2,
+         r"^error: estimation\.mechanisms = \['raw', 'icl', 'icl'\] lists 'icl' twice; list each mechanism once$", "absent"),
+    Case("raw listed twice", RUN + ["--set", 'estimation.mechanisms=["raw","raw"]'], 2,
+         r"^error: estimation\.mechanisms = \['raw', 'raw'\] lists 'raw' twice; list each mechanism once$", "absent"),
+    Case("one mechanism under two names", RUN + ["--set", 'estimation.mechanisms=["centralized","centralized:all"]'], 2,
+         r"^error: estimation\.mechanisms = \['centralized', 'centralized:all'\] runs 'centralized:all' twice, as "
+         r"'centralized' and 'centralized:all' \('centralized' takes centralized\.scope = 'all'\); list each mechanism "
+         r"once$", "absent"),
+    Case("receiver velocity sigma 1e10", RUN + ["--set", "gnss.receiver.init_vel_sigma_mps=1e10"], 2,
+         r"^error: gnss\.receiver\.init_vel_sigma_mps = 10000000000\.0 is out of range: expected a number in "
+         r"\[0\.0, 100\.0\]$", "absent"),
+    Case("receiver noise 1e200", RUN + ["--set", "gnss.noise_sigma_m=1e200"], 2,
+         r"^error: gnss\.noise_sigma_m = 1e\+200 is out of range: expected a number in \[0\.0, 30\.0\]$", "absent"),
+    Case("satellite error 1e200", RUN + ["--set", "gnss.sat_clock_orbit_sigma_m=1e200"], 2,
+         r"^error: gnss\.sat_clock_orbit_sigma_m = 1e\+200 is out of range: expected a number in \[0\.0, 100\.0\]$",
+         "absent"),
+    Case("every GNSS error at its upper bound", RUN + [
+        "--set", 'estimation.mechanisms=["raw","centralized"]', "--set", "gnss.noise_sigma_m=30",
+        "--set", "gnss.multipath_sigma_m=50", "--set", "gnss.sat_clock_orbit_sigma_m=100",
+        "--set", "gnss.tropo_zenith_sigma_m=10", "--set", "gnss.gradient_sigma_m_per_km=10",
+        "--set", "gnss.common_scale=10", "--set", "gnss.noncommon_scale=10", "--set", "gnss.iono_residual_fraction=2",
+        "--set", "gnss.phase_noise_sigma_m=0.1", "--set", "gnss.rx_clock_h0=2e-17", "--set", "gnss.rx_clock_h_2=2e-18",
+        "--set", "gnss.rx_clock_bias0_sigma_m=3e5", "--set", "gnss.rx_clock_drift0_sigma_mps=3000",
+        "--set", "gnss.receiver.accel_psd_m2_s3=100", "--set", "gnss.receiver.clock_h0=2e-17",
+        "--set", "gnss.receiver.clock_h_2=2e-18", "--set", "gnss.receiver.init_vel_sigma_mps=100",
+        "--set", "gnss.receiver.init_drift_sigma_mps=3000"], 0, r"^results in ", "complete", check=_finite_estimates),
+    Case("moved range key below the default effective range", RUN + ["--set", "estimation.range_m=100"], 0,
+         r"^warning: estimation\.range_m is now dsrc\.max_range_m; the value 100 was taken over, and "
+         r"dsrc\.effective_range_m is lowered from its default 150\.0 to 100 \(ER may not exceed MR\)", "complete"),
+    Case("moved key in the file, its new key in --set", ["show", "{tmp}/sc", "--set", "dsrc.max_range_m=500"], 0,
+         r"^warning: estimation\.range_m is now dsrc\.max_range_m; the value 1000\.0 in the scenario file is not used: "
+         r"--set dsrc\.max_range_m=500 overrides it", "absent",
+         setup=_write("sc/scenario.toml", b"[estimation]\nrange_m = 1000.0\n")),
+    Case("moved key with a refused value", RUN + ["--set", "estimation.range_m=-3"], 2,
+         r"^error: dsrc\.max_range_m = -3\.0 is out of range: expected a number in \[0\.0, 100000\.0\] "
+         r"\(estimation\.range_m is now dsrc\.max_range_m: rename it, the old key goes in the next release\)$", "absent"),
 ]
 
 
