@@ -902,20 +902,9 @@ class FastRbpfBank:
                     own[r_i, miss] = systematic_indices(self.log_w[d], int(miss.sum()), u_own[r_i])
             _reorder_states(states, np.asarray(pair_filter, int), rows, own)
             _reorder_states(self._stored, self._stored_row, rows, own)  # and the members that missed this update
-            mode = self.config.import_state
-            if fix is not None and pair_vehicle is not None and mode in ("transport", "transport_full"):
+            if fix is not None and pair_vehicle is not None and self.config.import_state == "transport":
                 self._transport_states(states, np.asarray(pair_filter, int), np.asarray(pair_vehicle, int), fix,
                                        rows, new, own)
-            if mode == "transport_full":
-                # an imported particle has not been weighted by this filter's standing members:
-                # their road counts for it in full at this update (no ratio to an own particle's)
-                imported = (src[t] != dest[t])[order].reshape(rows.size, p)
-                for st_, row_ in ((states, np.asarray(pair_filter, int)), (self._stored, self._stored_row)):
-                    pos = np.full(self.n_filters, -1, dtype=int)
-                    pos[rows] = np.arange(len(rows))
-                    kk = np.flatnonzero(pos[row_] >= 0) if len(row_) else np.zeros(0, int)
-                    if kk.size:
-                        st_.log_z[kk] = np.where(imported[pos[row_[kk]]], 0.0, st_.log_z[kk])
         self.bias_m = new
         self.log_w[rows] = -np.log(p)
         self._fresh[rows] = False
