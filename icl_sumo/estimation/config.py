@@ -127,11 +127,6 @@ class EstimationConfig:
     # carrier-smoothed receivers its weights are decimetres while the residuals stay
     # correlated over minutes, which makes it sharper still (crossroad4 60 s, seed 3:
     # centralized 2.91 m with it against a raw 2.48 m).
-    import_state: str = param(
-        "own", choices=("own", "transport"),
-        doc="ICL: an imported particle takes the member states of one of the destination's own particles "
-            "as they are (own) or moved to its common error to first order (transport)",
-    )
     use_residual: bool = param(
         False, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
     )

@@ -852,8 +852,7 @@ class FastRbpfBank:
             _reorder_states(self._stored, self._stored_row, rows, idx)
         return mask
 
-    def fuse(self, dest_row, src_row, count, states=None, pair_filter=None, pair_vehicle=None,
-             fix: FixInput | None = None) -> None:
+    def fuse(self, dest_row, src_row, count, states=None, pair_filter=None) -> None:
         """ICL fusion: the particles of filters ``dest`` drawn from the sets of ``src``.
 
         Triples ``(dest_row[T], src_row[T], count[T])``, grouped by destination in the
@@ -902,34 +901,9 @@ class FastRbpfBank:
                     own[r_i, miss] = systematic_indices(self.log_w[d], int(miss.sum()), u_own[r_i])
             _reorder_states(states, np.asarray(pair_filter, int), rows, own)
             _reorder_states(self._stored, self._stored_row, rows, own)  # and the members that missed this update
-            if fix is not None and pair_vehicle is not None and self.config.import_state == "transport":
-                self._transport_states(states, np.asarray(pair_filter, int), np.asarray(pair_vehicle, int), fix,
-                                       rows, new, own)
         self.bias_m = new
         self.log_w[rows] = -np.log(p)
         self._fresh[rows] = False
-
-    def _transport_states(self, states, pf, pv, fix: FixInput, rows, new_bias, own) -> None:
-        """In place: the member states of particles that now carry another common error than
-        the own particle whose states they took (``new_bias[rows[r], j]`` instead of
-        ``bias_m[rows[r], own[r, j]]``), moved to it to first order. A road-conditioned
-        state is ``mu(C) = K (xy - G C - lane point)`` with the gain ``K = I - cov R^-1``
-        (``cov`` the pair's conditioned covariance, ``R`` its unconditioned one), so
-        ``mu(C') = mu(C) - K G (C' - C)``: the part of the position shift that the lane
-        information had already absorbed."""
-        cfg = self.config
-        pos = np.full(self.n_filters, -1, dtype=int)
-        pos[rows] = np.arange(len(rows))
-        k = np.flatnonzero(pos[pf] >= 0)
-        if k.size == 0:
-            return
-        r = pos[pf[k]]
-        dc = new_bias[pf[k]] - np.take_along_axis(self.bias_m[pf[k]], own[r][:, :, None], axis=1)  # [k, P, S]
-        g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))[pv[k]]  # [k, 2, S]
-        r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv[k]], cfg.min_cross_sigma_m)
-        gain = np.eye(2) - states.cov[k] @ np.linalg.inv(r_cov)  # [k, 2, 2]
-        kg = gain @ g  # [k, 2, S]
-        states.mu[k] -= np.einsum("kis,kps->kpi", kg, dc)
 
     def step(self, dt_s: float, pair_filter, pair_vehicle, fix: FixInput, fusion=None) -> BankStep:
         """Satellites -> predict -> (fusion) -> update -> estimate -> resample. Filters already set.
@@ -946,7 +920,7 @@ class FastRbpfBank:
         if cfg.use_road and cfg.road_conditioning and pf.size:
             states = self.pair_states(pf, pv, fix)
         if fusion is not None:
-            self.fuse(*fusion, states=states, pair_filter=pf, pair_vehicle=pv, fix=fix)
+            self.fuse(*fusion, states=states, pair_filter=pf)
         ess = self.update(pf, pv, fix, states=states)
         mean, cov = self.estimate()
         resampled = self.resample_if_needed()
