@@ -29,7 +29,8 @@ from icl_sumo.network.lanes import LaneMap
 
 __all__ = ["GRID_LENGTH_M", "GRID_NUMBER", "RECEIVER_MODEL", "Scenario", "bias_for_shift", "build_grid_net",
            "estimation_config", "estimator_input",
-           "links_among", "lossless", "make_scenario", "observation", "receiver_fixes", "road_lanes", "satellites"]
+           "links_among", "lossless", "make_scenario", "observation", "receiver_fixes", "road_lanes", "satellites",
+           "standing_crossroad"]
 
 GRID_NUMBER = 4
 GRID_LENGTH_M = 200.0
@@ -223,3 +224,13 @@ def links_among(xy_m, channel: DsrcChannel, t_s: float = 0.0) -> Links:
     xy = np.asarray(xy_m, float)
     ids = [f"v{i}" for i in range(len(xy))]
     return channel.deliver(t_s, ids, xy, np.isfinite(xy).all(axis=1)).links(xy, channel.config.max_neighbours)
+
+
+def standing_crossroad(lane_map: LaneMap, seed: int, n_epochs: int = 1200) -> Scenario:
+    """Four cars standing on crossing roads of the grid (two east-west, two north-south),
+    common errors N(0, 4 m) per satellite, 1 m noise: the lane-level ambiguity of issue 9."""
+    ew, ns = road_lanes(lane_map, "ew"), road_lanes(lane_map, "ns")
+    bias = 4.0 * np.random.default_rng([seed, 12345]).standard_normal(8)
+    return make_scenario(lane_map, np.r_[ew[[0, 5]], ns[[1, 6]]], speeds_mps=np.zeros(4), n_epochs=n_epochs,
+                         bias_m=bias, noise_sigma_m=1.0, seed=seed)
+

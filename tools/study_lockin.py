@@ -27,9 +27,8 @@ sys.path.insert(0, str(ROOT / "tests"))  # the synthetic grid scenarios live wit
 from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
 from icl_sumo.estimation.runner import MechanismRunner  # noqa: E402
 from icl_sumo.network.lanes import LaneMap  # noqa: E402
-from synthetic import build_grid_net, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes  # noqa: E402
-
-NEES_95 = 5.991
+from icl_sumo.report.summary import NEES_95  # noqa: E402
+from synthetic import build_grid_net, estimator_input, lossless, receiver_fixes, standing_crossroad  # noqa: E402
 
 
 def _cov(run, est, fix) -> np.ndarray:
@@ -45,10 +44,7 @@ def _cov(run, est, fix) -> np.ndarray:
 
 
 def one_seed(lane_map, seed: int, overrides: dict) -> dict:
-    ew, ns = road_lanes(lane_map, "ew"), road_lanes(lane_map, "ns")
-    bias = 4.0 * np.random.default_rng([seed, 12345]).standard_normal(8)
-    sc = make_scenario(lane_map, np.r_[ew[[0, 5]], ns[[1, 6]]], speeds_mps=np.zeros(4), n_epochs=1200, bias_m=bias,
-                       noise_sigma_m=1.0, seed=seed)
+    sc = standing_crossroad(lane_map, seed)
     fixes = receiver_fixes(sc)
     run = MechanismRunner(EstimationConfig(mechanisms=("raw", "centralized"), **overrides), lane_map,
                           np.random.default_rng(seed), frame=sc.frame)

@@ -81,7 +81,8 @@ class EstimationConfig:
     )
     state_memory_s: float = param(
         10.0, lo=0.0, hi=1e5,
-        doc="a member missing from an update (a lost packet) keeps its road-conditioned state this long [s]",
+        doc="a member missing from an update (a lost packet) keeps its state this long [s] (a moving member its "
+            "road-conditioned one, a standing member its unconditioned one with its last road likelihood)",
     )
     # Measured on receivers standing in Ann Arbor with the common errors off (30 receivers,
     # 1,500 s): with the default carrier smoothing (gnss.receiver.smoothing_s = 100) the fix

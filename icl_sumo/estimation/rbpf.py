@@ -78,7 +78,8 @@ class FixInput:
     vehicle_key: ``[V]`` uint64 a key per vehicle that stays the same from epoch to epoch
         (a hash of its id), so that a filter finds its members' road-conditioned states
         again; None = the row index (only for a fixed set of vehicles: road conditioning
-        refuses it when the set changes).
+        refuses it when the number of vehicles changes, and cannot tell when one vehicle
+        takes another's row, so pass keys whenever vehicles come and go).
     heading_deg: ``[V]`` optional direction of travel (0 = north, clockwise; NaN =
         unknown) for the lane query; without it the direction is that of ``vel_mps`` when
         the vehicle is fast enough. The runner gives each vehicle the last direction it
@@ -619,7 +620,9 @@ class FastRbpfBank:
                     self.bias_m[fr] = condition_prior(self.bias_m[fr], cfg.prior_sigma_m, a_f[fresh], b_f[fresh])
                     self._rise_wait[fr] = False
                 # rows drawn from prior x residuals now (fresh, or a rising column) are not
-                # weighted by the same residuals again
+                # weighted by the same residuals again (a filter with a rising column skips
+                # this update's residual weight for its other columns too: the marginal over
+                # the new column would be the exact weight; residuals are off by default)
                 weigh = ~fresh & ~conditioned[rows]
                 rows_r, a_f, b_f = rows[weigh], a_f[weigh], b_f[weigh]
                 c = self.bias_m[rows_r]  # [R, P, S]

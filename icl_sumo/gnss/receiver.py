@@ -181,4 +181,6 @@ class ReceiverBank:
         self._t = np.full(keep.size, float(t_s))
         if self.cfg.kind == "ekf" and prn is not None:
             self._sens = sens[keep].copy()
+        else:  # not carried this step: the rows would no longer match the vehicles (restart from zero)
+            self._sens = np.zeros((keep.size, 6, MAX_PRN + 1))
         return ReceiverFix(xy.copy(), np.array(cov_xy), mean[:, IB].copy(), n_prev, hdop, g, np.array(vel))

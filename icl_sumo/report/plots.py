@@ -173,7 +173,7 @@ def plot_consistency(table: pd.DataFrame, png: Path, n_bins: int = 40, title: st
         axes[0].plot(mid[cov.index], cov.to_numpy(), lw=1.0, label=mech)
         axes[1].plot(mid[med.index], med.to_numpy(), lw=1.0, label=mech)
     axes[0].axhline(0.95, color="0.3", ls="--", lw=0.8)
-    axes[1].axhline(1.386, color="0.3", ls="--", lw=0.8)
+    axes[1].axhline(2.0 * np.log(2.0), color="0.3", ls="--", lw=0.8)  # the median of chi2(2)
     axes[0].set_ylabel("truth inside 95 % ellipse")
     axes[0].set_ylim(0, 1.02)
     axes[1].set_ylabel("median NEES (honest: 1.39)")

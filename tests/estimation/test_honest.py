@@ -18,9 +18,10 @@ from icl_sumo.estimation.runner import MechanismRunner
 from icl_sumo.gnss.observation import GnssObservation
 from icl_sumo.gnss.receiver import ReceiverBank
 from icl_sumo.network.lanes import LaneMap
-from synthetic import estimation_config, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.report.summary import NEES_95
+from synthetic import (estimation_config, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes,
+                       standing_crossroad)
 
-NEES_95 = 5.991
 
 
 def _run(lane_map, sc, fixes, cfg, seed=1, channel=None):
@@ -188,11 +189,7 @@ def test_the_95_percent_ellipse_covers_the_truth_about_95_percent_of_the_time(gr
 
 
 def _standing_crossroad(lane_map, seed):
-    """Four cars standing on crossing roads, 4 m common errors: the lane-level ambiguity."""
-    ew, ns = road_lanes(lane_map, "ew"), road_lanes(lane_map, "ns")
-    bias = 4.0 * np.random.default_rng([seed, 12345]).standard_normal(8)
-    sc = make_scenario(lane_map, np.r_[ew[[0, 5]], ns[[1, 6]]], speeds_mps=np.zeros(4), n_epochs=1200, bias_m=bias,
-                       noise_sigma_m=1.0, seed=seed)
+    sc = standing_crossroad(lane_map, seed)
     return sc, receiver_fixes(sc)
 
 
@@ -237,7 +234,7 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
 
 
 
-@pytest.mark.xfail(strict=True, reason="issue 9 open: standing cars at a crossroad can settle in a wrong-lane "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="issue 9 open: standing cars at a crossroad can settle in a wrong-lane "
                    "mode chosen at the first updates (seeds 1 and 4); see docs/results.md")
 def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map):
     """The hard case for coverage: four cars standing on crossing roads with 4 m common
@@ -262,10 +259,11 @@ def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map)
     assert min(cover.values()) >= 0.8, cover
 
 
-def test_the_opposite_lane_mode_is_kept_alive_only_where_a_car_could_face_both_ways(divided_road):
-    """Particles are redrawn around the opposite-lane mode for members whose direction of
-    travel is unknown (standing, never seen moving) on a street with lanes both ways; a
-    standing car on a one-way street, or a moving car, has one direction to match."""
+def test_only_a_car_that_could_face_both_ways_counts_as_of_unknown_direction(divided_road):
+    """The members whose direction of travel is unknown (standing, never seen moving, on a
+    street with lanes both ways) are the ones whose share sets how many particles the
+    recovery redraws around the opposite-lane mode; a standing car on a one-way street, or
+    a moving car, has one direction to match."""
     lm = divided_road
     lanes = [int(np.flatnonzero(lm.edge_ids == e)[0]) for e in ("solo", "two", "north")]
     sc = make_scenario(lm, np.array(lanes), speeds_mps=np.array([0.0, 0.0, 8.0]), n_epochs=30, seed=3,

@@ -59,6 +59,6 @@ def test_ess_and_members_are_recorded(tmp_path, isolated_cache):
 
     manifest = json.loads((out / "manifest.json").read_text())
     filters = manifest["filters"]
-    assert set(filters) == {"centralized", "decentralized", "icl"} and all(f["bursts"] >= 0 for f in filters.values())
+    assert set(filters) == {"centralized", "decentralized", "icl"} and all(set(f) == {"bursts"} for f in filters.values())
     summary = pd.read_csv(out / "summary.csv")
     assert (summary.loc[summary["vehicle_id"] == "ALL", "n_nees"] > 0).all()
