@@ -283,23 +283,18 @@ class _TooManyDigits(Exception):
 def _toml_loads(text: str) -> dict:
     """``tomllib.loads``, reading integers of up to :data:`_MAX_DIGITS` digits (a
     ``ValueError`` of Python's int conversion limit, not a TOML error, otherwise)."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError:
-        raise
-    except ValueError as exc:
-        if "integer string conversion" not in str(exc):
-            raise
     limit = sys.get_int_max_str_digits()
-    sys.set_int_max_str_digits(_MAX_DIGITS)
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError:
-        raise
-    except ValueError as exc:
-        if "integer string conversion" not in str(exc):
-            raise
-        raise _TooManyDigits() from None
+        for digits in (limit, _MAX_DIGITS):  # Python's limit first; raised only when a file needs it
+            sys.set_int_max_str_digits(digits)
+            try:
+                return tomllib.loads(text)
+            except tomllib.TOMLDecodeError:
+                raise
+            except ValueError as exc:
+                if "integer string conversion" not in str(exc):
+                    raise
+        raise _TooManyDigits()
     finally:
         sys.set_int_max_str_digits(limit)
 

@@ -218,15 +218,11 @@ def check_distinct_mechanisms(mechanisms, centralized: CentralizedConfig, icl: I
     seen: dict[str, str] = {}
     for name in mechanisms:
         runs = resolved_mechanism(name, centralized, icl)
-        if runs in seen:
+        if runs in seen:  # two names of one mechanism (one name twice: EstimationConfig refuses it)
             first = seen[runs]
-            if first == name:
-                why = ""
-            else:
-                plain = first if first in ("centralized", "icl") else name
-                setting = (f"centralized.scope = {centralized.scope!r}" if plain == "centralized"
-                           else f"icl.rule = {icl.rule!r}")
-                why = f" ({plain!r} takes {setting})"
+            plain = first if first in ("centralized", "icl") else name
+            setting = f"centralized.scope = {centralized.scope!r}" if plain == "centralized" else f"icl.rule = {icl.rule!r}"
+            why = f" ({plain!r} takes {setting})"
             raise ConfigError(f"estimation.mechanisms = {list(mechanisms)!r} runs {runs!r} twice, as {first!r} and "
                               f"{name!r}{why}; list each mechanism once")
         seen[runs] = name
