@@ -152,6 +152,11 @@ class EstimationConfig:
     heading_min_speed_mps: float = param(2.0, lo=0.0, hi=100.0, doc="below this speed the direction is not used")
     heading_tol_deg: float = param(90.0, lo=0.0, hi=180.0, doc="largest lane/velocity direction difference")
     filter_kind: str = param("fast", choices=FILTER_KINDS, doc="fast (projection, batched) or exact (EKF per particle)")
+    # The lane scoring and the road measurement's arithmetic run in compiled loops (numba);
+    # off, the numpy form runs instead: the reference the tests compare against, equal to
+    # rounding (a run's numbers can then differ in the last digits, and a particle filter
+    # can carry such a difference into a different resampling draw later in the run).
+    compiled_kernels: bool = param(True, doc="road measurement in compiled loops (numba); false: the numpy reference")
     # The road likelihood is applied to fix errors that are correlated over seconds
     # (multipath, the receiver filter), so map matching every 0.1 s epoch over-counts the
     # same constraint and costs 5x more; every 5th epoch (2 Hz) gives the same accuracy on

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from .road_kernel import road_terms, shared_rows
+
 
 def lane_likelihood(lateral_m, width_m, sigma_m) -> np.ndarray:
     """P(inside the lane) = Phi((w/2-d)/s) - Phi((-w/2-d)/s), elementwise (broadcast).
@@ -59,11 +61,12 @@ def road_settings(cfg) -> dict:
         min_sigma_m=cfg.min_cross_sigma_m,
         heading_min_speed_mps=cfg.heading_min_speed_mps,
         heading_tol_deg=cfg.heading_tol_deg,
+        compiled=cfg.compiled_kernels,
     )
 
 
 def _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps: float, heading_tol_deg: float, max_dist_m,
-           heading_deg=None):
+           heading_deg=None, compiled: bool = True):
     """The nearest lane of each position; with ``heading_deg`` (broadcast to the
     positions, NaN = unknown) a vehicle of known direction only looks at the lanes of its
     direction of travel (within ``heading_tol_deg``), one of unknown direction at the lanes
@@ -83,7 +86,7 @@ def _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps: float, heading
             heading = None
     if group is not None and hasattr(lane_map, "nearest_grouped"):
         return lane_map.nearest_grouped(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
-                                        heading_tol_deg=heading_tol_deg)
+                                        heading_tol_deg=heading_tol_deg, compiled=compiled)
     if heading is not None:
         raise ValueError("the direction of travel needs the grouped lane query (pass group=)")
     return lane_map.nearest(x, y, max_dist_m=max_dist_m)
@@ -167,6 +170,7 @@ def road_measurement(
     heading_tol_deg: float = 90.0,
     group: np.ndarray | None = None,
     heading_deg: np.ndarray | None = None,
+    compiled: bool = True,
 ) -> RoadMeasurement:
     """The road likelihood and the conditioning of the position on it, for positions
     ``x_m, y_m`` ``[...]`` with predictive covariance ``cov_xy_m2[..., 2, 2]``
@@ -196,10 +200,17 @@ def road_measurement(
     ``P + P n n^T P (v - s^2) / s^4``. A position whose likelihood is at the floor is not
     conditioned (it is not in any lane; its weight says so). Lanes are those of the
     vehicle's direction of travel when it is known (see above).
+
+    ``compiled``: the lane scoring and the arithmetic after it in compiled loops
+    (:mod:`.road_kernel`, :func:`icl_sumo.network.lane_kernels.score_groups`); False: the
+    numpy form below, the reference (equal to rounding).
     """
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
-    q = _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps, heading_tol_deg, max_dist_m, heading_deg)
+    q = _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps, heading_tol_deg, max_dist_m, heading_deg,
+               compiled)
+    if compiled:
+        return _measure_compiled(q, x.shape, cov_xy_m2, floor, min_sigma_m)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
     normal = np.stack([-np.cos(h), np.sin(h)], axis=-1)  # left of the lane direction
@@ -216,3 +227,20 @@ def road_measurement(
     gain = np.where(use, (m - d) / s2, 0.0)
     shift = pn * gain[..., None]
     return RoadMeasurement(np.log(np.maximum(lik, floor)), shift, normal, np.where(use, ratio, 1.0), s, gain, lane)
+
+
+def _measure_compiled(q, shape: tuple, cov_xy_m2, floor: float, min_sigma_m: float) -> RoadMeasurement:
+    """:func:`road_measurement`'s arithmetic after the query ``q`` (positions of
+    ``shape``) in one compiled pass (:func:`.road_kernel.road_terms`)."""
+    shape = tuple(shape)
+    rows, inner = shared_rows(cov_xy_m2, shape)
+    n = int(np.prod(shape, dtype=np.int64))
+    flat = [np.ascontiguousarray(np.asarray(a).reshape(n)) for a in (q.lane, q.lateral_m, q.heading_deg, q.width_m)]
+    flat[0] = flat[0].astype(np.int64, copy=False)
+    flat[1:] = [a.astype(float, copy=False) for a in flat[1:]]
+    log_lik, ratio, sigma, gain = (np.empty(n) for _ in range(4))
+    shift, normal = np.empty((n, 2)), np.empty((n, 2))
+    road_terms(*flat, rows, inner, float(floor), float(min_sigma_m), log_lik, shift, normal, ratio, sigma, gain)
+    return RoadMeasurement(log_lik.reshape(shape), shift.reshape(shape + (2,)), normal.reshape(shape + (2,)),
+                           ratio.reshape(shape), sigma.reshape(shape), gain.reshape(shape),
+                           np.asarray(q.lane).reshape(shape))

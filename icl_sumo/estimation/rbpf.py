@@ -184,6 +184,25 @@ def systematic_indices(log_w: np.ndarray, n: int, u: float) -> np.ndarray:
     return np.clip(np.searchsorted(cw, pos, side="right"), 0, len(cw) - 1)
 
 
+def _systematic_draws(log_w: np.ndarray, n: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``n[F]`` systematic draws from each of the filters' normalised log-weights ``log_w[F,
+    P]`` with the uniforms ``u[F]``, flat ``[sum n]`` (filter by filter, each sorted): row
+    by row what :func:`systematic_indices` gives, without a loop over the filters (a
+    comparison count instead of a search, so no row offsets round the cumulative sums)."""
+    f, p = log_w.shape
+    cw = np.cumsum(np.exp(log_w), axis=1)
+    cw /= cw[:, -1:]
+    n = np.asarray(n, int)
+    t = np.repeat(np.arange(f), n)
+    k = np.arange(t.size) - np.repeat(np.cumsum(n) - n, n)
+    pos = (np.asarray(u, float)[t] + k) / np.maximum(n, 1)[t]
+    idx = np.empty(t.size, dtype=np.int64)
+    for b0 in range(0, t.size, 4096):  # [block, P] comparisons stay small
+        sl = slice(b0, b0 + 4096)
+        idx[sl] = (cw[t[sl]] <= pos[sl, None]).sum(axis=1)  # searchsorted(side="right")
+    return np.clip(idx, 0, p - 1)
+
+
 def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generator) -> np.ndarray:
     """The common-error prediction shared by the fast and the exact filter, ``[..., S]``."""
     dt = max(float(dt_s), 0.0)
@@ -644,7 +663,7 @@ class FastRbpfBank:
                 w = np.exp(self.log_w)[pf]  # [K, P] posterior weights of each pair's filter
                 mu = states.mu - meas.shift_m
                 coef = w * (meas.var_ratio - 1.0) / meas.sigma_m**2
-                nbar = np.einsum("kp,kpi,kpj->kij", coef, meas.normal, meas.normal)
+                nbar = np.swapaxes(meas.normal * coef[..., None], 1, 2) @ meas.normal  # [K, 2, 2]
                 cov = states.cov + states.cov @ nbar @ states.cov
                 cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
                 post = dataclasses.replace(states, mu=mu, cov=cov)
@@ -824,7 +843,7 @@ class FastRbpfBank:
         dev = gc + states.mu
         mean = np.einsum("kp,kpi->ki", w, dev)
         d = dev - mean[:, None, :]
-        cov = np.einsum("kp,kpi,kpj->kij", w, d, d) + states.cov
+        cov = np.swapaxes(d * w[..., None], 1, 2) @ d + states.cov  # batched matmul, not a 3-operand einsum
         err = np.einsum("kp,kpi->ki", w, states.mu)
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
@@ -989,20 +1008,29 @@ class FastRbpfBank:
         # draws: one uniform per filter (ancestors), then the shifts [sum m, 2]
         u = self.rng.random(todo.size)
         d = self.rng.standard_normal((int(m[todo].sum()), 2))
-        pos = 0
-        for t_i, j in enumerate(todo):
-            n = int(m[j])
-            slots = np.argsort(self.log_w[j], kind="stable")[:n]  # the lowest weights
-            anc = systematic_indices(self.log_w[j], n, u[t_i])
-            shift = (d[pos:pos + n] * sigma[j]) @ ginv[t_i].T  # [n, S]
-            pos += n
-            self.bias_m[j, slots] = self.bias_m[j, anc] + shift
-            mean_w = logsumexp(self.log_w[j]) - np.log(p)
-            self.log_w[j, slots] = mean_w
-            k = np.flatnonzero(self._stored_row == j)
-            if k.size:  # the new particles take their ancestors' member states
-                self._stored.mu[k[:, None], slots[None, :]] = self._stored.mu[k[:, None], anc[None, :]]
-                self._stored.log_z[k[:, None], slots[None, :]] = self._stored.log_z[k[:, None], anc[None, :]]
+        # all filters at once: draw n of filter t (flat, in filter order) replaces its n-th
+        # lowest-weight particle by a shifted copy of its n-th systematic draw
+        n_t = m[todo]
+        t_of = np.repeat(np.arange(todo.size), n_t)
+        k_of = np.arange(t_of.size) - np.repeat(np.cumsum(n_t) - n_t, n_t)
+        lw = self.log_w[todo]
+        slots = np.argsort(lw, axis=1, kind="stable")[t_of, k_of]  # the lowest weights
+        anc = _systematic_draws(lw, n_t, u)  # [sum m]
+        shift = np.einsum("ki,ksi->ks", d * sigma[todo][t_of, None], ginv[t_of])  # [sum m, S]
+        rows_of = todo[t_of]
+        self.bias_m[rows_of, slots] = self.bias_m[rows_of, anc] + shift
+        self.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(p))[t_of]  # the filter's mean weight
+        k = np.flatnonzero(np.isin(self._stored_row, todo))
+        if k.size:  # the new particles take their ancestors' member states
+            t_k = np.searchsorted(todo, self._stored_row[k])  # todo is sorted (flatnonzero)
+            # [T, max m] slots and ancestors per filter, padded with the filter's last pair
+            # (a repeated assignment of the same value)
+            width = int(n_t.max())
+            last = np.cumsum(n_t) - 1
+            pad = np.minimum(np.arange(width)[None, :], n_t[:, None] - 1) + (last - n_t + 1)[:, None]
+            s_k, a_k = slots[pad][t_k], anc[pad][t_k]  # [K', width]
+            self._stored.mu[k[:, None], s_k] = self._stored.mu[k[:, None], a_k]
+            self._stored.log_z[k[:, None], s_k] = self._stored.log_z[k[:, None], a_k]
         self.log_w[todo] = normalise_log_weights(self.log_w[todo])
         return burst
 

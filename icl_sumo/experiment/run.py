@@ -30,6 +30,7 @@ import errno
 import importlib.metadata
 import os
 import platform
+import resource
 import shlex
 import signal
 import subprocess
@@ -53,6 +54,7 @@ from ..gnss.receiver import ReceiverBank
 from ..gnss.simulator import GnssSimulator, raw_fixes
 from ..gnss.time import utc_to_gps_s
 from .interrupts import HeldSignals, Terminated, signal_name
+from .memory import keep_freed_memory
 from ..network.build import ensure_network, sumo_binary
 from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
@@ -66,6 +68,9 @@ from ..traffic.warmup import ensure_warm_state, warm_state_path, warmup_replay_c
 from ..truth.source import TruthSource
 from .progress import Progress, StageClock
 from .record import RunRecorder, SpaceReserve, atomic_write_csv, atomic_write_json, atomic_write_text, write_error
+
+#: the manifest's ``wall_timeline_s`` gets a point every this many simulated seconds
+TIMELINE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -235,7 +240,8 @@ def gnss_steps_per_epoch(scenario: Scenario) -> int:
 
 def _versions() -> dict:
     out = {"python": platform.python_version()}
-    for pkg in ("icl_sumo", "eclipse-sumo", "libsumo", "sumolib", "numpy", "scipy", "pandas", "pyproj", "georinex"):
+    for pkg in ("icl_sumo", "eclipse-sumo", "libsumo", "sumolib", "numpy", "scipy", "numba", "pandas", "pyproj",
+                "georinex"):
         try:
             out[pkg] = importlib.metadata.version(pkg)
         except importlib.metadata.PackageNotFoundError:
@@ -335,6 +341,7 @@ def run_scenario(
     leaves the manifest ``failed`` with its one-line error and raises it as IclError.
     ``log`` gets the summary lines, ``cache_log`` the cache notes (default: stderr)."""
     target = check_out_dir(out_dir, scenario)
+    keep_freed_memory()  # the filters' large arrays: keep freed memory for the next update (memory.py)
     inputs = prepare(scenario, log=cache_log)
     loop_inputs = warm_up(scenario, inputs, progress=progress, log=cache_log)
     created = _create_run_folder(target)
@@ -509,6 +516,8 @@ class LoopStats:
     n_sats: int = 0  # most satellites seen in one epoch
     dsrc: dict = dataclasses.field(default_factory=dict)
     filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
+    #: ``[simulated s, wall s]`` of the measured period every TIMELINE_S simulated seconds
+    timeline: list = dataclasses.field(default_factory=list)
     clock: StageClock = dataclasses.field(
         default_factory=lambda: StageClock(("sumo_s", "gnss_s", "comms_s", "estimation_s", "record_s")))
 
@@ -522,6 +531,9 @@ class LoopStats:
             "measured_wall_s": round(wall, 3),
             "sim_s_per_wall_s": round(self.simulated_s / wall, 3) if wall > 0 else None,
             "time_share": self.clock.shares(wall),
+            # the process's peak resident memory so far (the warm-up, when it ran here, included)
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+            "wall_timeline_s": self.timeline,
             **({"dsrc": self.dsrc} if self.dsrc else {}),
             **({"filters": self.filters} if self.filters else {}),
         }
@@ -535,6 +547,7 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
     per_epoch = gnss_steps_per_epoch(scenario)
     every = max(1, int(round(scenario.output.record_every_s / dt))) if scenario.output.record_every_s > 0 else 1
     every = max(per_epoch, every - every % per_epoch)  # record only at GNSS epochs
+    tick = max(1, int(round(TIMELINE_S / dt)))
     parts = build_components(scenario, inputs)  # the warm-up state is ready (run_scenario's warm_up)
     clock = stats.clock
     with parts.truth as truth, RunRecorder(out, scenario.estimation.mechanisms, inputs.frame) as rec:
@@ -581,6 +594,8 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
                         rec.heard(snap, links)
                     clock.lap("record_s")
                 bar.update(dt, vehicles=snap.n_vehicles, connected=snap.n_connected)
+                if (k + 1) % tick == 0:
+                    stats.timeline.append([round(stats.simulated_s, 3), round(time.perf_counter() - t_wall, 3)])
         finally:
             stats.measured_wall_s = time.perf_counter() - t_wall
             bar.close()

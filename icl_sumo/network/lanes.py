@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import DataError, IclError
+from .lane_kernels import score_groups
 
 __all__ = ["LaneMap", "LaneQuery", "UnknownLaneError", "lane_arrays_cached"]
 
@@ -195,6 +196,7 @@ class LaneMap:
         self._x_heading = np.r_[self.seg_heading_deg, np.nan]
         self._x_width = np.r_[self.width_m[self.seg_lane], np.nan]
         self._x_cols = [np.ascontiguousarray(tab[:, c]) for c in (_AX, _AY, _DX, _DY)]
+        self._x_inv_len2 = np.ascontiguousarray(tab[:, _INV_LEN2])
 
         # --- pieces of bounded length for the k-d tree ---
         n_piece = np.maximum(1, np.ceil(seg_len / piece_m)).astype(np.int64)
@@ -418,6 +420,7 @@ class LaneMap:
         max_pieces: int = DEFAULT_MAX_PIECES,
         heading_deg=None,
         heading_tol_deg: float = 90.0,
+        compiled: bool = True,
     ) -> LaneQuery:
         """:meth:`nearest` (the same answer, to the bit) for points that come in tight clusters.
 
@@ -439,6 +442,10 @@ class LaneMap:
         allowed lane: with ``d_a`` the distance of the centre to the nearest allowed
         candidate found, every point's nearest allowed segment is within ``d_a + 2 r`` of
         the centre, and those are the group's candidates.
+
+        ``compiled``: score the points against their group's candidates in the compiled
+        loop (:func:`icl_sumo.network.lane_kernels.score_groups`, the same distances to the
+        bit); False: the numpy blocks (:meth:`_score_blocks`), the reference.
         """
         shape, qx, qy = self._flat_points(x_m, y_m)
         lim = self._limit(max_dist_m)
@@ -498,12 +505,35 @@ class LaneMap:
             if head is not None:
                 cand, count, d_eff = self._heading_candidates(fg, cand, count, cx, cy, r, d_c, rad, lim, head,
                                                               heading_tol_deg)
-            cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
-            shells = (rho2, cx, cy, r, d_eff, lim)
-            for sel, tab, seg in self._score_blocks(starts, fg, cand, count, shells):
-                sx, sy = px[sel], py[sel]
-                write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
+            if compiled:
+                sel = np.flatnonzero(np.repeat(fast, size))  # the points of the groups fg, in order
+                write(sel, self._score_compiled(px, py, starts, fg, cand, sel, lim))
+            else:
+                cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
+                shells = (rho2, cx, cy, r, d_eff, lim)
+                for sel, tab, seg in self._score_blocks(starts, fg, cand, count, shells):
+                    sx, sy = px[sel], py[sel]
+                    write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
         return LaneQuery(*(a.reshape(shape) for a in out))
+
+    def _score_compiled(self, px, py, starts, fg, cand, sel, lim):
+        """The fields (:meth:`_fields`) of the points ``sel`` of groups ``fg`` (ascending;
+        grouped points ``px, py``, group bounds ``starts``), in their order, scored against their
+        candidates ``cand[G', C]`` (ascending, padded with -1) in the compiled loop; points
+        of groups without candidates stay unmatched."""
+        valid = cand >= 0
+        flat = np.ascontiguousarray(cand[valid], dtype=np.int64)  # row by row, ascending
+        cptr = np.r_[0, np.cumsum(valid.sum(axis=1))].astype(np.int64)
+        g0 = np.ascontiguousarray(starts[fg], dtype=np.int64)
+        g1 = np.ascontiguousarray(starts[fg + 1], dtype=np.int64)
+        n = px.size
+        d2 = np.full(n, np.inf)
+        seg = np.full(n, len(self._tab) - 1, dtype=np.int64)
+        t = np.zeros(n)
+        ax, ay, dx, dy = self._x_cols
+        score_groups(np.ascontiguousarray(px), np.ascontiguousarray(py), g0, g1, cptr[:-1], cptr[1:], flat,
+                     ax, ay, dx, dy, self._x_inv_len2, d2, seg, t)
+        return self._fields(px[sel], py[sel], d2[sel], seg[sel], t[sel], lim)
 
     def _allowed(self, cand: np.ndarray, head: np.ndarray, tol_deg: float) -> np.ndarray:
         """``[G', C]`` bool: candidate segments (padded with -1) whose heading lies within

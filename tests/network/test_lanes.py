@@ -341,3 +341,23 @@ def test_cached_lane_map_equals_the_one_read_from_the_net(annarbor_net, tmp_path
     rng = np.random.default_rng(0)
     x, y = rng.uniform(0, 10000, 500), rng.uniform(0, 10000, 500)
     assert np.array_equal(again.nearest(x, y).distance_m, direct.nearest(x, y).distance_m)
+
+
+@pytest.mark.parametrize("which", ["annarbor", "plymouth"])
+def test_compiled_grouped_scoring_equals_the_numpy_reference_to_the_bit(which, annarbor_net, plymouth_net):
+    """The compiled loop of the grouped query gives the numpy blocks' answer to the bit:
+    every field, with and without a distance limit and a direction of travel, including
+    off-map clouds, NaN points and one-point clouds."""
+    lm = LaneMap.from_net(annarbor_net if which == "annarbor" else plymouth_net)
+    xy = _particle_clouds(lm, seed=5)
+    v = xy.shape[0]
+    group = np.arange(v)[:, None]
+    head = np.random.default_rng(6).uniform(0.0, 360.0, v)
+    head[::3] = np.nan
+    hp = np.broadcast_to(head[:, None], xy.shape[:2])
+    for kw in (dict(), dict(max_dist_m=50.0), dict(max_dist_m=50.0, heading_deg=hp), dict(heading_deg=hp)):
+        a = lm.nearest_grouped(xy[..., 0], xy[..., 1], group, compiled=False, **kw)
+        b = lm.nearest_grouped(xy[..., 0], xy[..., 1], group, compiled=True, **kw)
+        for field in ("lane", "distance_m", "lateral_m", "along_m", "heading_deg", "width_m"):
+            np.testing.assert_array_equal(getattr(b, field), getattr(a, field), err_msg=f"{field} {list(kw)}")
+        assert (a.lane >= 0).sum() > 0.5 * a.lane.size  # the test looks at matched points

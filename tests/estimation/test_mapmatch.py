@@ -1,0 +1,71 @@
+"""The road measurement: the compiled form against the numpy reference, and its maths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from icl_sumo.estimation.mapmatch import road_measurement, truncated_moments
+from icl_sumo.estimation.road_kernel import shared_rows
+from icl_sumo.network.lanes import LaneMap
+
+
+def _clouds(lm, seed, n_veh=80, n_pts=60):
+    rng = np.random.default_rng(seed)
+    seg = rng.integers(0, len(lm.seg_lane), n_veh)
+    c = lm.seg_a_m[seg] + rng.uniform(0, 1, (n_veh, 1)) * (lm.seg_b_m[seg] - lm.seg_a_m[seg])
+    spread = rng.choice([0.2, 1.0, 3.0, 10.0], n_veh)
+    xy = c[:, None, :] + spread[:, None, None] * rng.standard_normal((n_veh, n_pts, 2))
+    xy[:2] += 1e4  # off the map: the floor, nothing to condition on
+    a = rng.normal(0, 1.5, (n_veh, 2, 2))
+    cov = a @ np.swapaxes(a, 1, 2) + 0.01 * np.eye(2)  # one covariance per vehicle
+    cov[3] = np.diag([1e-6, 1e-6])  # below the sigma floor
+    return xy, cov, rng
+
+
+@pytest.mark.parametrize("per_particle", [False, True])
+def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_particle):
+    lm = LaneMap.from_net(annarbor_net)
+    xy, cov, rng = _clouds(lm, seed=2)
+    v, p = xy.shape[:2]
+    if per_particle:  # a covariance per position (the exact filter's case)
+        cov_b = cov[:, None] * rng.uniform(0.5, 2.0, (v, p))[..., None, None]
+    else:  # one per vehicle, shared by its particles (the fast filter's)
+        cov_b = cov[:, None]
+    vel = rng.normal(0, 6, (v, 1, 2))
+    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, vel_mps=vel, group=np.arange(v)[:, None])
+    a = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **kw)
+    b = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **kw)
+    np.testing.assert_array_equal(b.lane, a.lane)
+    for field in ("log_lik", "shift_m", "normal", "var_ratio", "sigma_m", "gain_per_m"):
+        x, y = getattr(b, field), getattr(a, field)
+        assert x.shape == y.shape, field
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=field)
+    floor = a.log_lik <= np.log(1e-3) + 1e-12
+    assert floor.any() and (~floor).sum() > 0.3 * floor.size  # both kinds of positions are tested
+    assert np.all(b.var_ratio[floor] == 1.0) and np.all(b.shift_m[floor] == 0.0)
+
+
+def test_truncated_moments_against_scipy():
+    d = np.array([-3.0, -0.4, 0.0, 0.7, 2.5])
+    s = np.array([0.5, 1.0, 2.0, 0.3, 1.5])
+    half = 1.6
+    z, mean, ratio = truncated_moments(d, half, s)
+    for i in range(d.size):
+        tn = stats.truncnorm((-half - d[i]) / s[i], (half - d[i]) / s[i], loc=d[i], scale=s[i])
+        assert z[i] == pytest.approx(stats.norm.cdf(half, d[i], s[i]) - stats.norm.cdf(-half, d[i], s[i]), rel=1e-12)
+        assert mean[i] == pytest.approx(tn.mean(), rel=1e-9, abs=1e-12)
+        assert ratio[i] == pytest.approx(tn.var() / s[i] ** 2, rel=1e-9)
+
+
+def test_shared_rows_keeps_one_covariance_per_vehicle():
+    cov = np.arange(3 * 4, dtype=float).reshape(3, 1, 2, 2)
+    rows, inner = shared_rows(cov, (3, 5))
+    assert rows.shape == (3, 2, 2) and inner == 5
+    np.testing.assert_array_equal(rows, cov[:, 0])
+    full = np.broadcast_to(cov, (3, 5, 2, 2)).copy()
+    rows, inner = shared_rows(full, (3, 5))
+    assert rows.shape == (15, 2, 2) and inner == 1
+    rows, inner = shared_rows(np.eye(2), (4, 6))
+    assert rows.shape == (1, 2, 2) and inner == 24
