@@ -17,7 +17,10 @@ Usage::
 A case is ``penetration:duration_s[:every=N]`` (``every`` = ``estimation.update_every``; 5
 is 2 Hz, the default; 1 is 10 Hz). The default cases are those of issue 12's table.
 ``--code DIR`` runs another checkout (e.g. a git worktree of an older commit) with the
-same cases, for before/after tables; the scenario path is resolved in that checkout.
+same cases; given twice (``--code BEFORE --code AFTER``) each case runs under both, one
+right after the other, so that the before/after ratios of a case are measured minutes
+apart on the same machine state (this VM's speed drifts by tens of percent over an hour);
+a last table gives them. The scenario path is resolved in each checkout.
 Every run folder is kept under ``--out`` (default a temporary folder) with its manifest.
 """
 
@@ -80,33 +83,15 @@ def run_case(code: Path, scenario: str, out: Path, pen: float, dur: float, every
     }
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="scenarios/rush_hour")
-    ap.add_argument("--code", default=str(ROOT), help="checkout to run (default: this one)")
-    ap.add_argument("--out", default=None, help="folder for the run folders (default: a temporary one)")
-    ap.add_argument("--case", action="append", default=None, help="penetration:duration_s[:every=N]; repeatable")
-    ap.add_argument("--set", action="append", default=[], help="extra --set for every run")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
-    args = ap.parse_args(argv)
-    code = Path(args.code).resolve()
-    cases = [parse_case(c) for c in (args.case or DEFAULT_CASES)]
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_run_"))
-    out.mkdir(parents=True, exist_ok=True)
-    base = None
-    rows = []
-    # SUMO alone first (the reference of every ratio): the longest penetration-0 case
-    # asked for, or 60 s when none was
-    if not any(p == 0 for p, _, _ in cases):
-        cases.insert(0, (0.0, 60.0, None))
-    for pen, dur, every in cases:
-        name = f"pen{pen:g}_{dur:g}s" + (f"_every{every}" if every is not None else "")
-        r = run_case(code, args.scenario, out / name, pen, dur, every, args.seed, args.set)
-        if pen == 0 and base is None:
-            base = r
-        rows.append(r)
-        print(f"  done {name}: {r['measured_wall_s']:.1f} s measured", file=sys.stderr, flush=True)
+def _label(r: dict) -> str:
+    if r["penetration"] == 0:
+        return f"penetration 0 (SUMO and the loop), {r['duration_s']:g} s"
+    return f"{r['penetration']:g}, filters at {10 / r['update_every']:g} Hz, {r['duration_s']:g} s"
+
+
+def print_table(rows: list[dict], markdown: bool) -> None:
+    """The issue-12 table of one checkout's runs (ratios to its own SUMO-alone run)."""
+    base = next(r for r in rows if r["penetration"] == 0)
     sumo_per_s = base["measured_wall_s"] / base["duration_s"]
     hdr = ("run", "simulated", "wall", "vs SUMO alone", "sim s / wall s", "estimators / GNSS / SUMO", "peak RSS")
     lines = []
@@ -118,7 +103,7 @@ def main(argv=None) -> None:
                       f"{r['sim_per_wall']:.2f}",
                       f"{100 * r['estimation']:.0f} / {100 * r['gnss']:.0f} / {100 * r['sumo']:.0f} %",
                       f"{r['peak_rss_mb']:,.0f} MB"))
-    if args.markdown:
+    if markdown:
         print("| " + " | ".join(hdr) + " |")
         print("|" + "---|" * len(hdr))
         for ln in lines:
@@ -128,7 +113,48 @@ def main(argv=None) -> None:
         print("  ".join(h.ljust(w[i]) for i, h in enumerate(hdr)))
         for ln in lines:
             print("  ".join(v.ljust(w[i]) for i, v in enumerate(ln)))
-    (out / "bench_run.json").write_text(json.dumps({"code": str(code), "scenario": args.scenario, "rows": rows}, indent=1))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="scenarios/rush_hour")
+    ap.add_argument("--code", action="append", default=None,
+                    help="checkout to run (default: this one); twice: before and after, interleaved")
+    ap.add_argument("--out", default=None, help="folder for the run folders (default: a temporary one)")
+    ap.add_argument("--case", action="append", default=None, help="penetration:duration_s[:every=N]; repeatable")
+    ap.add_argument("--set", action="append", default=[], help="extra --set for every run")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    args = ap.parse_args(argv)
+    codes = [Path(c).resolve() for c in (args.code or [str(ROOT)])]
+    cases = [parse_case(c) for c in (args.case or DEFAULT_CASES)]
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_run_"))
+    out.mkdir(parents=True, exist_ok=True)
+    # SUMO alone first (the reference of every ratio): the penetration-0 case asked for,
+    # or 60 s when none was
+    if not any(p == 0 for p, _, _ in cases):
+        cases.insert(0, (0.0, 60.0, None))
+    rows = {i: [] for i in range(len(codes))}
+    for pen, dur, every in cases:
+        name = f"pen{pen:g}_{dur:g}s" + (f"_every{every}" if every is not None else "")
+        for i, code in enumerate(codes):
+            tag = f"code{i}_" if len(codes) > 1 else ""
+            r = run_case(code, args.scenario, out / f"{tag}{name}", pen, dur, every, args.seed, args.set)
+            rows[i].append(r)
+            print(f"  done {tag}{name}: {r['measured_wall_s']:.1f} s measured", file=sys.stderr, flush=True)
+    for i, code in enumerate(codes):
+        print(f"\n{code}:")
+        print_table(rows[i], args.markdown)
+    if len(codes) == 2:
+        print("\nafter / before (measured wall, same case, run one after the other):")
+        for a, b in zip(rows[0], rows[1]):
+            label = _label(a)
+            print(f"  {label}: {a['measured_wall_s']:.1f} s -> {b['measured_wall_s']:.1f} s, "
+                  f"{a['measured_wall_s'] / b['measured_wall_s']:.2f}x faster; peak {a['peak_rss_mb']:,.0f} -> "
+                  f"{b['peak_rss_mb']:,.0f} MB")
+    (out / "bench_run.json").write_text(json.dumps(
+        {"codes": [str(c) for c in codes], "scenario": args.scenario, "rows": [rows[i] for i in range(len(codes))]},
+        indent=1))
     print(f"runs and bench_run.json in {out}")
 
 

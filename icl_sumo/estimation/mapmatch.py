@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from .road_kernel import road_terms, shared_rows
+from .road_kernel import measure_groups, road_terms, shared_rows
 
 
 def lane_likelihood(lateral_m, width_m, sigma_m) -> np.ndarray:
@@ -65,25 +65,28 @@ def road_settings(cfg) -> dict:
     )
 
 
-def _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps: float, heading_tol_deg: float, max_dist_m,
-           heading_deg=None, compiled: bool = True):
-    """The nearest lane of each position; with ``heading_deg`` (broadcast to the
-    positions, NaN = unknown) a vehicle of known direction only looks at the lanes of its
-    direction of travel (within ``heading_tol_deg``), one of unknown direction at the lanes
-    of both directions; without it the direction is that of ``vel_mps`` when the vehicle is
-    faster than ``heading_min_speed_mps``."""
-    heading = None
+def _direction(shape: tuple, vel_mps, heading_min_speed_mps: float, heading_deg=None) -> np.ndarray | None:
+    """The direction of travel of positions of ``shape`` [deg, NaN = unknown] (a
+    broadcast view), or None when no position has one: ``heading_deg`` when given, else
+    that of ``vel_mps`` where the vehicle is faster than ``heading_min_speed_mps``. Computed
+    on the inputs' own shapes (one value per vehicle), then broadcast."""
     if heading_deg is not None:
-        heading = np.broadcast_to(np.asarray(heading_deg, float), x.shape)
-        if not np.isfinite(heading).any():
-            heading = None
+        h = np.asarray(heading_deg, float)
     elif vel_mps is not None:
-        vel = np.broadcast_to(np.asarray(vel_mps, float), x.shape + (2,))
+        vel = np.asarray(vel_mps, float)
         speed = np.hypot(vel[..., 0], vel[..., 1])
-        heading = np.where(speed > heading_min_speed_mps, np.degrees(np.arctan2(vel[..., 0], vel[..., 1])) % 360.0,
-                           np.nan)
-        if not np.isfinite(heading).any():
-            heading = None
+        h = np.where(speed > heading_min_speed_mps, np.degrees(np.arctan2(vel[..., 0], vel[..., 1])) % 360.0, np.nan)
+    else:
+        return None
+    if not np.isfinite(h).any():
+        return None
+    return np.broadcast_to(h, shape)
+
+
+def _query(lane_map, x, y, group, heading, heading_tol_deg: float, max_dist_m, compiled: bool = True):
+    """The nearest lane of each position; with ``heading`` (:func:`_direction`) a vehicle
+    of known direction only looks at the lanes of its direction of travel (within
+    ``heading_tol_deg``), one of unknown direction at the lanes of both directions."""
     if group is not None and hasattr(lane_map, "nearest_grouped"):
         return lane_map.nearest_grouped(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
                                         heading_tol_deg=heading_tol_deg, compiled=compiled)
@@ -207,10 +210,11 @@ def road_measurement(
     """
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
-    q = _query(lane_map, x, y, group, vel_mps, heading_min_speed_mps, heading_tol_deg, max_dist_m, heading_deg,
-               compiled)
+    heading = _direction(x.shape, vel_mps, heading_min_speed_mps, heading_deg)
     if compiled:
-        return _measure_compiled(q, x.shape, cov_xy_m2, floor, min_sigma_m)
+        return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
+                                 min_sigma_m)
+    q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
     normal = np.stack([-np.cos(h), np.sin(h)], axis=-1)  # left of the lane direction
@@ -229,18 +233,38 @@ def road_measurement(
     return RoadMeasurement(np.log(np.maximum(lik, floor)), shift, normal, np.where(use, ratio, 1.0), s, gain, lane)
 
 
-def _measure_compiled(q, shape: tuple, cov_xy_m2, floor: float, min_sigma_m: float) -> RoadMeasurement:
-    """:func:`road_measurement`'s arithmetic after the query ``q`` (positions of
-    ``shape``) in one compiled pass (:func:`.road_kernel.road_terms`)."""
-    shape = tuple(shape)
+def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
+                      min_sigma_m: float) -> RoadMeasurement:
+    """:func:`road_measurement` in compiled loops: the points of tight groups scored
+    against their group's candidate lanes and measured in one pass
+    (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
+    others (spread-out groups, non-finite points, no groups, or a lane map without the
+    grouped plan) through the lane map's query, then :func:`.road_kernel.road_terms`."""
+    shape = x.shape
     rows, inner = shared_rows(cov_xy_m2, shape)
     n = int(np.prod(shape, dtype=np.int64))
-    flat = [np.ascontiguousarray(np.asarray(a).reshape(n)) for a in (q.lane, q.lateral_m, q.heading_deg, q.width_m)]
-    flat[0] = flat[0].astype(np.int64, copy=False)
-    flat[1:] = [a.astype(float, copy=False) for a in flat[1:]]
     log_lik, ratio, sigma, gain = (np.empty(n) for _ in range(4))
     shift, normal = np.empty((n, 2)), np.empty((n, 2))
-    road_terms(*flat, rows, inner, float(floor), float(min_sigma_m), log_lik, shift, normal, ratio, sigma, gain)
+    lane = np.empty(n, dtype=np.int64)
+    outs = (log_lik, shift, normal, ratio, sigma, gain, lane)
+    settings = (float(floor), float(min_sigma_m))
+    if group is None or not hasattr(lane_map, "grouped_candidates"):
+        q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m)
+        flat = [np.ascontiguousarray(np.asarray(a, float).reshape(n)) for a in (q.lateral_m, q.heading_deg, q.width_m)]
+        road_terms(np.asarray(q.lane, np.int64).reshape(n), *flat, np.arange(n), rows, inner, *settings, *outs)
+    else:
+        plan = lane_map.grouped_candidates(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
+                                           heading_tol_deg=heading_tol_deg)
+        pts = plan.order[plan.fast_points]
+        if pts.size:
+            measure_groups(plan.qx[pts], plan.qy[pts], pts, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
+                           *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs)
+        if pts.size < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
+            left = np.ones(n, dtype=bool)
+            left[pts] = False
+            rest = np.flatnonzero(left)
+            q = lane_map.nearest(plan.qx[rest], plan.qy[rest], max_dist_m=max_dist_m)
+            road_terms(np.asarray(q.lane, np.int64), *(np.asarray(a, float) for a in (q.lateral_m, q.heading_deg, q.width_m)),
+                       rest, rows, inner, *settings, *outs)
     return RoadMeasurement(log_lik.reshape(shape), shift.reshape(shape + (2,)), normal.reshape(shape + (2,)),
-                           ratio.reshape(shape), sigma.reshape(shape), gain.reshape(shape),
-                           np.asarray(q.lane).reshape(shape))
+                           ratio.reshape(shape), sigma.reshape(shape), gain.reshape(shape), lane.reshape(shape))

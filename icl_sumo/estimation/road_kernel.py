@@ -26,6 +26,12 @@ _DEG = math.pi / 180.0
 def _ndtr(a):
     """Standard normal CDF, in the form of cephes' ``ndtr`` (scipy): erf near 0, erfc in
     the tails (no cancellation)."""
+    # far tails: the value the formula gives (1, or below the smallest normal double),
+    # without the C library's slow underflow path (it costs more than the whole rest)
+    if a > 9.0:
+        return 1.0
+    if a < -38.0:
+        return 0.0
     x = a * _SQRT1_2
     z = abs(x)
     if z < _SQRT1_2:
@@ -35,62 +41,130 @@ def _ndtr(a):
 
 
 @njit(cache=True, nogil=True)
-def road_terms(lane, lateral, heading, width, cov, inner, floor, min_sigma,
-               log_lik, shift, normal, ratio, sigma, gain):
-    """Per position ``i`` (flat arrays ``[n]``): lane index (-1: none), signed lateral
-    offset (NaN: none), lane heading [deg] (NaN: none), lane width (NaN: none); ``cov[R, 2,
-    2]`` the predictive covariances, position ``i`` using ``cov[i // inner]``. Writes
-    ``log_lik[n]``, ``shift[n, 2]``, ``normal[n, 2]``, ``ratio[n]``, ``sigma[n]``,
-    ``gain[n]`` as :class:`.mapmatch.RoadMeasurement` defines them."""
+def _gauss(a):
+    """The standard normal density; 0 where it underflows (the slow path of ``exp``)."""
+    e = 0.5 * a * a
+    return 0.0 if e > 700.0 else math.exp(-e) * _INV_SQRT_2PI
+
+
+@njit(cache=True, nogil=True)
+def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
+    """The measurement of one position: lane ``ln`` (-1: none), lateral offset ``d`` (0 if
+    none), lane normal ``(nx, ny)``, lane width ``w``, covariance ``[[cxx, cxy], [cyx,
+    cyy]]``. Returns ``(log_lik, shift_x, shift_y, var_ratio, sigma, gain)``. Scalars in
+    and out: a call with arrays would count references per position."""
+    c = -nx
+    s_ = ny
+    var = cxx * c * c - 2.0 * cxy * s_ * c + cyy * s_ * s_
+    s = math.sqrt(var if var > min2 else min2)
+    half = 0.5 * w
+    ad = abs(d)
+    z = _ndtr((half - ad) / s) - _ndtr((-half - ad) / s)
+    m = d
+    rt = 1.0
+    if z > 1e-12:
+        a = (-half - d) / s
+        b = (half - d) / s
+        pa = _gauss(a)
+        pb = _gauss(b)
+        q = (pa - pb) / z
+        m = d + s * q
+        rt = 1.0 + (a * pa - b * pb) / z - q * q
+        rt = min(max(rt, 1e-6), 1.0)
+    lik = z if ln >= 0 else 0.0
+    if lik > floor:
+        g = (m - d) / (s * s)
+        return math.log(lik), (cxx * nx + cxy * ny) * g, (cyx * nx + cyy * ny) * g, rt, s, g
+    return math.log(floor), 0.0, 0.0, 1.0, s, 0.0
+
+
+@njit(cache=True, nogil=True)
+def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma,
+               log_lik, shift, normal, ratio, sigma, gain, lane_out):
+    """The measurement from a lane query's fields, per position ``i`` (arrays ``[n]``):
+    lane index (-1: none), signed lateral offset (NaN: none), lane heading [deg] (NaN:
+    none), lane width (NaN: none). Output row ``dest[i]``, covariance ``cov[dest[i] //
+    inner]`` (``cov[R, 2, 2]``). Outputs as :class:`.mapmatch.RoadMeasurement` defines
+    them (``lane_out``: the lane)."""
     min2 = min_sigma * min_sigma
     for i in range(lane.size):
         hd = heading[i]
         h = (0.0 if math.isnan(hd) else hd) * _DEG
-        c = math.cos(h)
-        s_ = math.sin(h)
-        nx = -c
-        ny = s_
-        r = i // inner
-        cxx = cov[r, 0, 0]
-        cxy = cov[r, 0, 1]
-        cyx = cov[r, 1, 0]
-        cyy = cov[r, 1, 1]
-        var = cxx * c * c - 2.0 * cxy * s_ * c + cyy * s_ * s_
-        s = math.sqrt(var if var > min2 else min2)
-        s2 = s * s
         dd = lateral[i]
-        d = 0.0 if math.isnan(dd) else dd
         w = width[i]
-        half = 0.5 * (1.0 if math.isnan(w) else w)
-        ad = abs(d)
-        z = _ndtr((half - ad) / s) - _ndtr((-half - ad) / s)
-        m = d
-        rt = 1.0
-        if z > 1e-12:
-            a = (-half - d) / s
-            b = (half - d) / s
-            pa = math.exp(-0.5 * a * a) * _INV_SQRT_2PI
-            pb = math.exp(-0.5 * b * b) * _INV_SQRT_2PI
-            q = (pa - pb) / z
-            m = d + s * q
-            rt = 1.0 + (a * pa - b * pb) / z - q * q
-            rt = min(max(rt, 1e-6), 1.0)
-        lik = z if lane[i] >= 0 else 0.0
-        normal[i, 0] = nx
-        normal[i, 1] = ny
-        sigma[i] = s
-        log_lik[i] = math.log(lik if lik > floor else floor)
-        if lik > floor:
-            g = (m - d) / s2
-            gain[i] = g
-            ratio[i] = rt
-            shift[i, 0] = (cxx * nx + cxy * ny) * g
-            shift[i, 1] = (cyx * nx + cyy * ny) * g
-        else:
-            gain[i] = 0.0
-            ratio[i] = 1.0
-            shift[i, 0] = 0.0
-            shift[i, 1] = 0.0
+        o = dest[i]
+        r = o // inner
+        nx = -math.cos(h)
+        ny = math.sin(h)
+        t = _terms(lane[i], 0.0 if math.isnan(dd) else dd, nx, ny, 1.0 if math.isnan(w) else w,
+                   cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
+        log_lik[o] = t[0]
+        shift[o, 0] = t[1]
+        shift[o, 1] = t[2]
+        ratio[o] = t[3]
+        sigma[o] = t[4]
+        gain[o] = t[5]
+        normal[o, 0] = nx
+        normal[o, 1] = ny
+        lane_out[o] = lane[i]
+
+
+@njit(cache=True, nogil=True)
+def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
+                   seg_width, lim, cov, inner, floor, min_sigma, log_lik, shift, normal, ratio, sigma, gain, lane_out):
+    """The lane query and the measurement in one pass: for each group ``j`` its points
+    ``g0[j]:g1[j]`` of ``px, py`` (output rows ``dest``) against its candidate segments
+    ``cand[c0[j]:c1[j]]`` (ascending: the lowest index wins exact ties), the nearest within
+    ``lim`` (the arithmetic of :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``),
+    then :func:`road_terms`' measurement. Segment columns as
+    :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`."""
+    min2 = min_sigma * min_sigma
+    for j in range(g0.size):
+        a, b = c0[j], c1[j]
+        for i in range(g0[j], g1[j]):
+            qx = px[i]
+            qy = py[i]
+            bd = np.inf
+            bs = -1
+            for c in range(a, b):
+                s = cand[c]
+                ex = qx - ax[s]
+                ey = qy - ay[s]
+                sdx = dx[s]
+                sdy = dy[s]
+                t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
+                ex = ex - t * sdx
+                ey = ey - t * sdy
+                d2 = ex * ex + ey * ey
+                if d2 < bd:
+                    bd = d2
+                    bs = s
+            o = dest[i]
+            r = o // inner
+            dist = math.sqrt(bd)
+            if bs >= 0 and dist <= lim:
+                cross = dx[bs] * (qy - ay[bs]) - dy[bs] * (qx - ax[bs])
+                ln = seg_lane[bs]
+                d = -dist if cross < 0 else dist
+                nx = seg_nx[bs]
+                ny = seg_ny[bs]
+                w = seg_width[bs]
+            else:
+                ln = -1
+                d = 0.0
+                nx = -1.0
+                ny = 0.0
+                w = 1.0
+            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
+            log_lik[o] = t[0]
+            shift[o, 0] = t[1]
+            shift[o, 1] = t[2]
+            ratio[o] = t[3]
+            sigma[o] = t[4]
+            gain[o] = t[5]
+            normal[o, 0] = nx
+            normal[o, 1] = ny
+            lane_out[o] = ln
 
 
 def shared_rows(cov_m2: np.ndarray, shape: tuple) -> tuple[np.ndarray, int]:

@@ -39,11 +39,7 @@ def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2
                 ey = qy - ay[s]
                 sdx = dx[s]
                 sdy = dy[s]
-                t = (ex * sdx + ey * sdy) * inv_len2[s]
-                if t < 0.0:
-                    t = 0.0
-                elif t > 1.0:
-                    t = 1.0
+                t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
                 ex = ex - t * sdx
                 ey = ey - t * sdy
                 d2 = ex * ex + ey * ey

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from ..errors import DataError, IclError
 from .lane_kernels import score_groups
 
-__all__ = ["LaneMap", "LaneQuery", "UnknownLaneError", "lane_arrays_cached"]
+__all__ = ["GroupedCandidates", "LaneMap", "LaneQuery", "UnknownLaneError", "lane_arrays_cached"]
 
 # Default piece length for the spatial index (m). Smaller: more tree points, fewer
 # candidates per query. 5 m was fastest on the Ann Arbor network (tools/bench_lanemap.py).
@@ -83,6 +83,42 @@ class LaneQuery:
     along_m: np.ndarray
     heading_deg: np.ndarray
     width_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class GroupedCandidates:
+    """The plan of a grouped lane query (:meth:`LaneMap.grouped_candidates`).
+
+    shape: the query points' shape; qx, qy: ``[n]`` the flat points; lim: the distance
+    limit (inf: none); order: ``[n']`` the finite points' flat indices, grouped; general:
+    flat indices of the points of spread-out groups (the general path); fast: ``[G']``
+    the groups (in group order) scored against candidates; fast_points: positions in
+    ``order`` of their points (group after group); g0, g1: ``[G']`` each fast group's
+    points ``order[fast_points[g0:g1]]``; c0, c1, cand: its candidate segments
+    ``cand[c0:c1]`` (ascending; none: no lane in reach); starts: ``[G + 1]`` every group's
+    bounds in ``order``; rho2 (per point of ``order``), cx, cy, r, d_eff (per group): the
+    centre, radius and centre distance of the bound (for the numpy scoring's shells).
+    """
+
+    shape: tuple
+    qx: np.ndarray
+    qy: np.ndarray
+    lim: float
+    order: np.ndarray
+    general: np.ndarray
+    fast: np.ndarray
+    fast_points: np.ndarray
+    g0: np.ndarray
+    g1: np.ndarray
+    c0: np.ndarray
+    c1: np.ndarray
+    cand: np.ndarray
+    starts: np.ndarray
+    rho2: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    r: np.ndarray
+    d_eff: np.ndarray
 
 
 class LaneMap:
@@ -197,6 +233,12 @@ class LaneMap:
         self._x_width = np.r_[self.width_m[self.seg_lane], np.nan]
         self._x_cols = [np.ascontiguousarray(tab[:, c]) for c in (_AX, _AY, _DX, _DY)]
         self._x_inv_len2 = np.ascontiguousarray(tab[:, _INV_LEN2])
+        # per segment (sentinel row last): the columns a compiled scorer needs, the lane
+        # normal (to the left) as the numpy form computes it from the heading
+        h = np.radians(np.nan_to_num(self._x_heading))
+        self.kernel_columns = (*self._x_cols, self._x_inv_len2, np.ascontiguousarray(self._x_lane),
+                               np.ascontiguousarray(-np.cos(h)), np.ascontiguousarray(np.sin(h)),
+                               np.ascontiguousarray(np.nan_to_num(self._x_width, nan=1.0)))
 
         # --- pieces of bounded length for the k-d tree ---
         n_piece = np.maximum(1, np.ceil(seg_len / piece_m)).astype(np.int64)
@@ -447,26 +489,64 @@ class LaneMap:
         loop (:func:`icl_sumo.network.lane_kernels.score_groups`, the same distances to the
         bit); False: the numpy blocks (:meth:`_score_blocks`), the reference.
         """
+        plan = self.grouped_candidates(x_m, y_m, group, max_dist_m=max_dist_m, max_pieces=max_pieces,
+                                       heading_deg=heading_deg, heading_tol_deg=heading_tol_deg)
+        n = plan.qx.size
+        out = (np.full(n, -1, dtype=np.int64), np.full(n, np.inf), np.full(n, np.nan),
+               np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan))
+        lim = plan.lim
+        if plan.general.size:  # the general path for the spread-out groups
+            sx, sy = plan.qx[plan.general], plan.qy[plan.general]
+            for o, v in zip(out, self._fields(sx, sy, *self._search(sx, sy, lim), lim)):
+                o[plan.general] = v
+        if plan.fast.size:
+            pts = plan.order[plan.fast_points]
+            px, py = plan.qx[pts], plan.qy[pts]
+            if compiled:
+                n_f = pts.size
+                d2 = np.full(n_f, np.inf)
+                seg = np.full(n_f, len(self._tab) - 1, dtype=np.int64)
+                t = np.zeros(n_f)
+                ax, ay, dx, dy = self._x_cols
+                score_groups(px, py, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
+                             ax, ay, dx, dy, self._x_inv_len2, d2, seg, t)
+                for o, v in zip(out, self._fields(px, py, d2, seg, t, lim)):
+                    o[pts] = v
+            else:  # the numpy blocks over the whole grouped order
+                count = plan.c1 - plan.c0
+                cand = np.full((plan.fast.size, int(count.max())), len(self._tab) - 1, dtype=np.int64)
+                cand[np.repeat(np.arange(plan.fast.size), count),
+                     np.arange(plan.cand.size) - np.repeat(plan.c0, count)] = plan.cand
+                gx, gy = plan.qx[plan.order], plan.qy[plan.order]
+                shells = (plan.rho2, plan.cx, plan.cy, plan.r, plan.d_eff, lim)
+                for sel, tab, sg in self._score_blocks(plan.starts, plan.fast, cand, count, shells):
+                    sx, sy = gx[sel], gy[sel]
+                    for o, v in zip(out, self._fields(sx, sy, *self._score(sx, sy, tab, sg), lim)):
+                        o[plan.order[sel]] = v
+        return LaneQuery(*(a.reshape(plan.shape) for a in out))
+
+    def grouped_candidates(self, x_m, y_m, group, *, max_dist_m: float | None = None,
+                           max_pieces: int = DEFAULT_MAX_PIECES, heading_deg=None,
+                           heading_tol_deg: float = 90.0) -> "GroupedCandidates":
+        """The plan of :meth:`nearest_grouped`: the points grouped, each group's candidate
+        segments (the bound of :meth:`nearest_grouped`), and the points that take the
+        general path instead (:class:`GroupedCandidates`). Compiled callers score the
+        candidates themselves (:mod:`icl_sumo.estimation.road_kernel`)."""
         shape, qx, qy = self._flat_points(x_m, y_m)
         lim = self._limit(max_dist_m)
         gid = np.broadcast_to(np.asarray(group), shape).ravel()
-        n = qx.size
         finite = np.isfinite(qx) & np.isfinite(qy)
-        out = (np.full(n, -1, dtype=np.int64), np.full(n, np.inf), np.full(n, np.nan),
-               np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan))
-        if finite.all():
-            pts = None  # all points, in their own order
-            g = gid
-        else:
-            pts = np.flatnonzero(finite)
-            g = gid[pts]
+        pts = np.flatnonzero(finite)
+        g = gid[pts]
+        empty = np.zeros(0, np.int64)
         if g.size == 0:
-            return LaneQuery(*(a.reshape(shape) for a in out))
+            return GroupedCandidates(shape, qx, qy, lim, pts, empty, empty, empty, empty, empty, empty, empty, empty,
+                                     empty, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
         if g.size > 1 and not np.all(g[1:] >= g[:-1]):  # group the points (callers may pre-sort)
             order = np.argsort(g, kind="stable")
-            pts = order if pts is None else pts[order]
+            pts = pts[order]
             g = g[order]
-        px, py = (qx, qy) if pts is None else (qx[pts], qy[pts])
+        px, py = qx[pts], qy[pts]
         starts = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1, g.size]
         size = np.diff(starts)
         cx = np.add.reduceat(px, starts[:-1]) / size
@@ -481,59 +561,32 @@ class LaneMap:
         fast = n_pieces <= int(max_pieces)
         head = None
         if heading_deg is not None:
-            hd = np.broadcast_to(np.asarray(heading_deg, float), shape).ravel()
-            head = (hd if pts is None else hd[pts])[starts[:-1]]  # [G]: a group's first point's heading
+            hd = np.broadcast_to(np.asarray(heading_deg, float), shape)  # a view: one value per group read
+            first = pts[starts[:-1]]
+            head = hd[np.unravel_index(first, shape)] if len(shape) else np.full(first.size, float(hd))  # [G]: a group's first point's heading
             if not np.isfinite(head).any():
                 head = None
             else:
                 fast |= np.isfinite(head)  # headed groups: candidates within reach, filtered
-
-        def write(sel, vals):  # sel: slice or index array into the grouped order
-            idx = sel if pts is None else pts[sel]
-            for o, v in zip(out, vals):
-                o[idx] = v
-
-        # general path for the spread-out groups
-        slow = np.flatnonzero(np.repeat(~fast, size))
-        if slow.size:
-            sx, sy = px[slow], py[slow]
-            write(slow, self._fields(sx, sy, *self._search(sx, sy, lim), lim))
+        general = pts[np.repeat(~fast, size)]  # flat indices of the spread-out groups' points
         fg = np.flatnonzero(fast)
+        d_eff = d_c
         if fg.size:
             cand, count = self.segments_near(cx[fg], cy[fg], rad[fg])
-            d_eff = d_c
             if head is not None:
                 cand, count, d_eff = self._heading_candidates(fg, cand, count, cx, cy, r, d_c, rad, lim, head,
                                                               heading_tol_deg)
-            if compiled:
-                sel = np.flatnonzero(np.repeat(fast, size))  # the points of the groups fg, in order
-                write(sel, self._score_compiled(px, py, starts, fg, cand, sel, lim))
-            else:
-                cand = np.where(cand < 0, len(self._tab) - 1, cand)  # padding -> sentinel row
-                shells = (rho2, cx, cy, r, d_eff, lim)
-                for sel, tab, seg in self._score_blocks(starts, fg, cand, count, shells):
-                    sx, sy = px[sel], py[sel]
-                    write(sel, self._fields(sx, sy, *self._score(sx, sy, tab, seg), lim))
-        return LaneQuery(*(a.reshape(shape) for a in out))
-
-    def _score_compiled(self, px, py, starts, fg, cand, sel, lim):
-        """The fields (:meth:`_fields`) of the points ``sel`` of groups ``fg`` (ascending;
-        grouped points ``px, py``, group bounds ``starts``), in their order, scored against their
-        candidates ``cand[G', C]`` (ascending, padded with -1) in the compiled loop; points
-        of groups without candidates stay unmatched."""
-        valid = cand >= 0
-        flat = np.ascontiguousarray(cand[valid], dtype=np.int64)  # row by row, ascending
-        cptr = np.r_[0, np.cumsum(valid.sum(axis=1))].astype(np.int64)
-        g0 = np.ascontiguousarray(starts[fg], dtype=np.int64)
-        g1 = np.ascontiguousarray(starts[fg + 1], dtype=np.int64)
-        n = px.size
-        d2 = np.full(n, np.inf)
-        seg = np.full(n, len(self._tab) - 1, dtype=np.int64)
-        t = np.zeros(n)
-        ax, ay, dx, dy = self._x_cols
-        score_groups(np.ascontiguousarray(px), np.ascontiguousarray(py), g0, g1, cptr[:-1], cptr[1:], flat,
-                     ax, ay, dx, dy, self._x_inv_len2, d2, seg, t)
-        return self._fields(px[sel], py[sel], d2[sel], seg[sel], t[sel], lim)
+            valid = cand >= 0
+            flat = np.ascontiguousarray(cand[valid], dtype=np.int64)  # row by row, ascending
+            cptr = np.r_[0, np.cumsum(valid.sum(axis=1))].astype(np.int64)
+        else:
+            flat, cptr = empty, np.zeros(1, np.int64)
+        fast_points = np.flatnonzero(np.repeat(fast, size))  # positions in `order` of the fast groups' points
+        # the fast groups' bounds in the order of their points (fast_points)
+        sz = size[fg]
+        g1 = np.cumsum(sz).astype(np.int64)
+        return GroupedCandidates(shape, qx, qy, lim, pts, general, fg.astype(np.int64), fast_points, g1 - sz, g1,
+                                 cptr[:-1], cptr[1:], flat, starts, rho2, cx, cy, r, d_eff)
 
     def _allowed(self, cand: np.ndarray, head: np.ndarray, tol_deg: float) -> np.ndarray:
         """``[G', C]`` bool: candidate segments (padded with -1) whose heading lies within

@@ -18,6 +18,7 @@ def _clouds(lm, seed, n_veh=80, n_pts=60):
     spread = rng.choice([0.2, 1.0, 3.0, 10.0], n_veh)
     xy = c[:, None, :] + spread[:, None, None] * rng.standard_normal((n_veh, n_pts, 2))
     xy[:2] += 1e4  # off the map: the floor, nothing to condition on
+    xy[4, :5] = np.nan  # positions without a value
     a = rng.normal(0, 1.5, (n_veh, 2, 2))
     cov = a @ np.swapaxes(a, 1, 2) + 0.01 * np.eye(2)  # one covariance per vehicle
     cov[3] = np.diag([1e-6, 1e-6])  # below the sigma floor
@@ -42,6 +43,13 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
         x, y = getattr(b, field), getattr(a, field)
         assert x.shape == y.shape, field
         np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=field)
+    # without groups (the plain query) the same
+    flat = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3)
+    c = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **flat)
+    d = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **flat)
+    np.testing.assert_array_equal(d.lane, c.lane)
+    for field in ("log_lik", "shift_m", "normal", "var_ratio", "sigma_m", "gain_per_m"):
+        np.testing.assert_allclose(getattr(d, field), getattr(c, field), rtol=1e-9, atol=1e-12, err_msg=field)
     floor = a.log_lik <= np.log(1e-3) + 1e-12
     assert floor.any() and (~floor).sum() > 0.3 * floor.size  # both kinds of positions are tested
     assert np.all(b.var_ratio[floor] == 1.0) and np.all(b.shift_m[floor] == 0.0)
