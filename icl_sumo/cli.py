@@ -64,9 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run folder (default: a new folder under runs/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    p = sub.add_parser("sweep", help="run a scenario over penetration rates x seeds, in parallel")
+    p = sub.add_parser("sweep", help="run a scenario over a grid of settings (penetration rates, ...) x seeds, in parallel")
     p.add_argument("scenario", help="scenario folder, e.g. scenarios/rush_hour")
-    p.add_argument("--penetration", required=True, metavar="R1,R2,...", help="penetration rates, e.g. 0.1,0.3,0.5")
+    p.add_argument("--penetration", metavar="R1,R2,...", help="penetration rates, e.g. 0.1,0.3,0.5")
+    p.add_argument("--grid", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                   help="a setting and its values (repeatable: the grid is the product), e.g. dsrc.max_range_m=300,600")
     p.add_argument("--seeds", default="1", metavar="S1,S2,...", help="root seeds (default 1)")
     p.add_argument("--duration", type=float, metavar="S", help="measured seconds of each run")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="scenario override (repeatable)")
@@ -104,16 +106,16 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .experiment.sweep import parse_floats, parse_ints, sweep
+    from .experiment.sweep import parse_floats, parse_grid, parse_ints, sweep
 
     sets = list(args.set) + ([f"sumo.duration_s={args.duration!r}"] if args.duration is not None else [])
-    table = sweep(args.scenario, parse_floats(args.penetration, "--penetration"), parse_ints(args.seeds, "--seeds"),
-                  args.out, overrides=sets, workers=args.workers, scheduler=args.scheduler,
-                  progress=not args.no_progress)
+    if args.penetration is None and not args.grid:
+        raise ConfigError("sweep needs --penetration R1,R2,... or --grid SECTION.KEY=V1,V2,... (or both)")
+    pens = parse_floats(args.penetration, "--penetration") if args.penetration is not None else []
+    table = sweep(args.scenario, pens, parse_ints(args.seeds, "--seeds"), args.out, grid=parse_grid(args.grid),
+                  overrides=sets, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
     if not table.empty:
-        pivot = table.pivot_table(index="penetration", columns="mechanism", values="rmse_m", aggfunc="mean")
-        print("RMSE [m], mean over seeds:")
-        print(pivot.round(3).to_string())
+        print((args.out / "sweep_stats.md").read_text(encoding="utf-8"), end="")
     print(f"results in {args.out}")
     return 0
 

@@ -22,6 +22,7 @@ penetration rate (mean and spread over seeds; dashed: the paired panel).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -36,18 +37,94 @@ import tomli_w
 
 from ..errors import ConfigError, IclError
 from ..scenario import Scenario, load_scenario, scenario_to_dict
-from .record import atomic_write_csv, atomic_write_json, write_error
+from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
 from ..report.summary import ERR_SUFFIX, error_columns, stats
 
 
 @dataclass(frozen=True)
 class SweepPoint:
-    penetration: float
+    """One run of a sweep: the grid cell's settings (``(key, value)`` pairs in grid order)
+    and the seed."""
+
+    settings: tuple[tuple[str, Any], ...]
     seed: int
 
     @property
+    def penetration(self) -> float | None:
+        return dict(self.settings).get(PENETRATION_KEY)
+
+    @property
     def name(self) -> str:
-        return f"pen{self.penetration:g}_seed{self.seed}"
+        """The run folder's name: ``pen<rate>_seed<seed>`` for a penetration grid (the
+        folders of earlier sweeps), else ``<key><value>_..._seed<seed>`` with each key's
+        last part (``max_range_m300_penetration0.1_seed2``)."""
+        if [k for k, _ in self.settings] == [PENETRATION_KEY]:
+            return f"pen{self.settings[0][1]:g}_seed{self.seed}"
+        parts = [f"{k.rsplit('.', 1)[-1]}{_value_text(v)}" for k, v in self.settings]
+        return "_".join(parts + [f"seed{self.seed}"])
+
+
+PENETRATION_KEY = "traffic.penetration"
+
+
+def _value_text(v: Any) -> str:
+    """A setting value as a folder-name part (numbers in %g, other values with every
+    character but letters, digits, '.', '+', '-' dropped)."""
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, (int, float)):
+        return f"{v:g}"
+    return re.sub(r"[^A-Za-z0-9.+-]", "", str(v)) or "x"
+
+
+def split_values(text: str) -> list[str]:
+    """``"a,b,[c,d]"`` -> ``["a", "b", "[c,d]"]``: commas inside brackets or quotes do not
+    split (a list-valued setting is one value)."""
+    out, depth, quote, cur = [], 0, "", []
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append("".join(cur).strip())
+            cur = []
+            continue
+        cur.append(ch)
+    out.append("".join(cur).strip())
+    return [v for v in out if v]
+
+
+def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
+    """``--grid section.key=V1,V2`` texts -> ``{key: [values]}`` (values read as TOML, a
+    bare word as a string, as ``--set`` does); ConfigError naming a bad item."""
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"--grid {item!r} is not of the form section.key=V1,V2,...; e.g. "
+                              f"--grid dsrc.max_range_m=300,600")
+        if key in grid:
+            raise ConfigError(f"--grid names {key} twice; give all its values in one --grid {key}=V1,V2")
+        values = [_parse_value(v) for v in split_values(raw)]
+        if not values:
+            raise ConfigError(f"--grid {key} has no values; write --grid {key}=V1,V2,...")
+        if len({repr(v) for v in values}) != len(values):
+            raise ConfigError(f"--grid {key} lists a value twice ({raw}); give each once")
+        grid[key] = values
+    return grid
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except (tomllib.TOMLDecodeError, ValueError):
+        return text  # a bare word: a string, as --set takes it
 
 
 def parse_floats(text: str, what: str) -> list[float]:
@@ -65,7 +142,12 @@ def parse_ints(text: str, what: str) -> list[int]:
 
 
 def _point_overrides(overrides: Sequence[str], point: SweepPoint) -> list[str]:
-    return [*overrides, f"traffic.penetration={point.penetration!r}", f"seed={point.seed}"]
+    return [*overrides, *(f"{k}={_toml_value(v)}" for k, v in point.settings), f"seed={point.seed}"]
+
+
+def _toml_value(v: Any) -> str:
+    """A value as the right-hand side of a ``--set`` (TOML)."""
+    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 
 def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str) -> str:
@@ -92,8 +174,8 @@ def _move_aside(run_dir: Path) -> None:
 
 #: Marks a sweep folder (the grid and the settings it was started with).
 SWEEP_MARKER = "sweep.json"
-_SWEEP_ENTRY = re.compile(r"(pen[^/]*_seed\d+(\.unfinished-\d+)?|sweep_summary\.csv|sweep_paired\.csv|sweep_rmse\.png"
-                          r"|sweep\.json|\..*\.tmp)")
+_SWEEP_ENTRY = re.compile(r"([^/]+_seed\d+(\.unfinished-\d+)?|sweep_summary\.csv|sweep_paired\.csv|sweep_rmse\.png"
+                          r"|sweep_stats\.csv|sweep_stats\.md|sweep_ci\.png|sweep\.json|\..*\.tmp)")
 
 
 def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -157,27 +239,36 @@ def sweep(
     seeds: Sequence[int],
     out_dir: Path,
     *,
+    grid: Mapping[str, Sequence[Any]] | None = None,
     overrides: Sequence[str] = (),
     workers: int = 2,
     scheduler: str | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> pd.DataFrame:
-    """Run the grid; returns (and writes) the sweep summary."""
-    if not penetrations or not seeds:
-        raise ConfigError("a sweep needs at least one penetration rate and one seed")
+    """Run the grid (the product of ``penetrations`` and every ``grid`` setting's values,
+    times ``seeds``); returns (and writes) the sweep summary."""
+    penetrations = list(penetrations or [])
+    grid = {k: list(v) for k, v in (grid or {}).items()}
+    if PENETRATION_KEY in grid and penetrations:
+        raise ConfigError(f"the penetration rates are given twice (--penetration and --grid {PENETRATION_KEY}); "
+                          f"give them once")
     bad = [p for p in penetrations if not 0.0 <= p <= 1.0]
     if bad:
         raise ConfigError(f"--penetration {bad[0]} is out of range: expected rates in [0, 1]")
+    axes = ([(PENETRATION_KEY, [float(p) for p in penetrations])] if penetrations else []) + list(grid.items())
+    if not axes or not seeds:
+        raise ConfigError("a sweep needs at least one penetration rate or --grid setting, and one seed")
     if int(workers) < 1:
         raise ConfigError(f"--workers {workers} is not allowed: expected 1 or more (1 runs the grid in this process)")
     overrides = tuple(overrides)
-    points = [SweepPoint(float(p), int(s)) for p in penetrations for s in seeds]
+    cells = [tuple(zip([k for k, _ in axes], combo)) for combo in itertools.product(*(v for _, v in axes))]
+    points = [SweepPoint(cell, int(s)) for cell in cells for s in seeds]
     names = [pt.name for pt in points]
     dup = next((n for n in names if names.count(n) > 1), None)
     if dup is not None:
-        raise ConfigError(f"the grid lists {dup} twice (a repeated rate or seed in --penetration / --seeds); "
-                          f"give each once")
+        raise ConfigError(f"the grid lists {dup} twice (a repeated value or seed, or two values that name the same "
+                          f"folder); give each once")
     # validate every grid point before anything is written or started (a bad seed fails here)
     wanted = {pt.name: resolved_settings(load_scenario(scenario_path, _point_overrides(overrides, pt)))
               for pt in points}
@@ -203,7 +294,7 @@ def sweep(
         out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out_dir / SWEEP_MARKER, {"scenario": str(scenario_path), "overrides": list(overrides),
                                                    "penetrations": [float(p) for p in penetrations],
-                                                   "seeds": [int(s) for s in seeds]})
+                                                   "grid": {k: v for k, v in axes}, "seeds": [int(s) for s in seeds]})
         for pt in todo:
             if (out_dir / pt.name).exists():
                 _move_aside(out_dir / pt.name)
@@ -229,14 +320,21 @@ def sweep(
     finally:
         bar.close()
     table = collect(out_dir, points)
-    paired = collect_paired(out_dir, points)
+    keys = [k for k, _ in axes]
+    paired = collect_paired(out_dir, points) if keys == [PENETRATION_KEY] else None
+    ci = seed_intervals(table, keys)
     try:
         atomic_write_csv(out_dir / "sweep_summary.csv", table)
-        atomic_write_csv(out_dir / "sweep_paired.csv", paired)
+        atomic_write_csv(out_dir / "sweep_stats.csv", ci)
+        atomic_write_text(out_dir / "sweep_stats.md", stats_markdown(ci, keys))
+        if paired is not None:
+            atomic_write_csv(out_dir / "sweep_paired.csv", paired)
         if not table.empty:
-            from ..report.plots import plot_sweep
+            from ..report.plots import plot_grid, plot_sweep
 
-            plot_sweep(table, out_dir / "sweep_rmse.png", paired)
+            if paired is not None:
+                plot_sweep(table, out_dir / "sweep_rmse.png", paired)
+            plot_grid(ci, keys, out_dir / "sweep_ci.png")
     except OSError as exc:
         raise write_error(out_dir, exc) from exc
     if failures:
@@ -285,13 +383,76 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
         s = pd.read_csv(run_dir / "summary.csv", dtype={"vehicle_id": str})
         s = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
         s.insert(0, "seed", pt.seed)
-        s.insert(0, "penetration", pt.penetration)
+        for k, v in reversed(pt.settings):
+            s.insert(0, _column(k), v if not isinstance(v, (list, dict)) else json.dumps(v))
         manifest = json.loads((run_dir / "manifest.json").read_text())
         s["peak_vehicles"] = manifest.get("peak_vehicles", np.nan)
         rows.append(s)
     if not rows:
-        return pd.DataFrame(columns=["penetration", "seed", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
+        cols = [_column(k) for k, _ in (points[0].settings if points else ())]
+        return pd.DataFrame(columns=[*cols, "seed", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
     return pd.concat(rows, ignore_index=True)
+
+
+def _column(key: str) -> str:
+    """The table column of a grid setting: ``penetration`` for the penetration rate (the
+    column of earlier sweeps), else the full key (``dsrc.max_range_m``)."""
+    return "penetration" if key == PENETRATION_KEY else key
+
+
+#: the per-seed statistics the interval table summarises
+SEED_STATISTICS = ("rmse_m", "p95_m", "mean_m", "reduction_pct")
+
+
+def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95) -> pd.DataFrame:
+    """Per grid cell, mechanism and statistic (:data:`SEED_STATISTICS`): the mean over
+    seeds and its ``level`` confidence interval, a Student-t interval over the seeds'
+    values (``mean +- t_{n-1} sd / sqrt(n)``: the seeds are independent replications; with
+    one seed the interval is empty, NaN). One row per cell x mechanism x statistic, the
+    settings as columns (tidy: ``pd.read_csv`` and one ``seaborn`` call away from a
+    figure)."""
+    from scipy import stats as st
+
+    cols = [_column(k) for k in keys]
+    out_cols = [*cols, "mechanism", "statistic", "mean", "ci_low", "ci_high", "sd", "n_seeds", "interval"]
+    if table.empty:
+        return pd.DataFrame(columns=out_cols)
+    rows = []
+    for key, g in table.groupby([*cols, "mechanism"], sort=False, dropna=False):
+        cell, mech = key[:-1], key[-1]
+        for stat in SEED_STATISTICS:
+            if stat not in g:
+                continue
+            v = pd.to_numeric(g[stat], errors="coerce").dropna().to_numpy(float)
+            n = v.size
+            mean = float(v.mean()) if n else np.nan
+            sd = float(v.std(ddof=1)) if n > 1 else np.nan
+            half = float(st.t.ppf(0.5 + level / 2, n - 1) * sd / np.sqrt(n)) if n > 1 else np.nan
+            rows.append({**dict(zip(cols, cell)), "mechanism": mech, "statistic": stat, "mean": round(mean, 4),
+                         "ci_low": round(mean - half, 4), "ci_high": round(mean + half, 4),
+                         "sd": round(sd, 4), "n_seeds": n, "interval": f"t {level:.0%}"})
+    return pd.DataFrame(rows, columns=out_cols)
+
+
+def stats_markdown(ci: pd.DataFrame, keys: Sequence[str]) -> str:
+    """The interval table as Markdown: one row per cell and mechanism, ``mean [low, high]``
+    per statistic."""
+    cols = [_column(k) for k in keys]
+    if ci.empty:
+        return "(no complete runs)\n"
+    stats_ = [s for s in SEED_STATISTICS if s in set(ci["statistic"])]
+    head = [*cols, "mechanism", *stats_, "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, g in ci.groupby([*cols, "mechanism"], sort=False, dropna=False):
+        key = key if isinstance(key, tuple) else (key,)
+        by = g.set_index("statistic")
+        cells = []
+        for stat in stats_:
+            r = by.loc[stat]
+            cells.append(f"{r['mean']:.2f}" if not np.isfinite(r["ci_low"]) else
+                         f"{r['mean']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
+        lines.append("| " + " | ".join([*(str(k) for k in key), *cells, str(int(by["n_seeds"].max()))]) + " |")
+    return "\n".join(lines) + "\n\nMean over seeds [95 % t-interval over seeds].\n"
 
 
 def collect_paired(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:

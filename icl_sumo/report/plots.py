@@ -233,6 +233,43 @@ def run_figures(run_dir: Path, frame=None) -> list[Path]:
     return out
 
 
+def plot_grid(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m") -> Path:
+    """A sweep's ``statistic`` per mechanism against the first grid setting (mean over
+    seeds, bars: the 95 % t-interval over seeds, :func:`icl_sumo.experiment.sweep.seed_intervals`),
+    one panel per combination of the other settings."""
+    plt = _pyplot()
+    cols = ["penetration" if k == "traffic.penetration" else k for k in keys]
+    d = ci[ci["statistic"] == statistic]
+    x_col, rest = cols[0], cols[1:]
+    panels = [((), d)] if not rest else list(d.groupby(rest, sort=True, dropna=False))
+    n = len(panels)
+    ncol = min(n, 3)
+    nrow = (n + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.8 * nrow), dpi=110, squeeze=False)
+    numeric = pd.api.types.is_numeric_dtype(d[x_col])
+    for ax, (key, g) in zip(axes.ravel(), panels):
+        for mech, m in g.groupby("mechanism", sort=False):
+            m = m.sort_values(x_col) if numeric else m
+            x = m[x_col].to_numpy(float) if numeric else np.arange(len(m))
+            y = m["mean"].to_numpy(float)
+            err = np.vstack([y - m["ci_low"].to_numpy(float), m["ci_high"].to_numpy(float) - y])
+            ax.errorbar(x, y, yerr=np.nan_to_num(err), marker="o", capsize=3, label=str(mech))
+            if not numeric:
+                ax.set_xticks(x, [str(v) for v in m[x_col]], rotation=20, fontsize=8)
+        key = key if isinstance(key, tuple) else (key,)
+        ax.set_title(", ".join(f"{c} = {v}" for c, v in zip(rest, key)) or "", fontsize=9)
+        ax.set_xlabel(x_col)
+        ax.set_ylabel(statistic.replace("_m", " [m]").replace("_pct", " [%]"))
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    fig.suptitle(f"{statistic} per mechanism: mean over seeds, bars = 95 % t-interval over seeds", fontsize=10)
+    fig.tight_layout()
+    return _save(plt, fig, png)
+
+
 def plot_sweep(table: pd.DataFrame, png: Path, paired: pd.DataFrame | None = None) -> Path:
     """RMSE against penetration rate per mechanism: mean over seeds, bars = min..max;
     with ``paired`` (:func:`icl_sumo.experiment.sweep.collect_paired`) also, dashed, the

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -58,3 +59,56 @@ def test_sweep_rejects_bad_grid_before_writing(tmp_path):
     with pytest.raises(ConfigError, match="out of range"):
         sweep(CROSSROAD, [1.5], [1], tmp_path / "x", overrides=SETS, progress=False)
     assert not (tmp_path / "x").exists()
+
+
+def test_a_grid_over_any_setting_with_intervals_over_seeds(tmp_path, isolated_cache):
+    """``grid`` takes any setting: the product of its values x seeds runs, each cell in a
+    folder named by its values; sweep_stats.csv has, per cell x mechanism x statistic, the
+    mean over seeds and the 95 % t-interval over the seeds' values; the figure and the
+    Markdown table are written."""
+    from scipy import stats
+
+    out = tmp_path / "grid"
+    grid = {"dsrc.max_range_m": [300.0, 600.0], "estimation.n_particles": [50]}
+    sets = ["sumo.duration_s=2.0", 'estimation.mechanisms=["raw","centralized"]']
+    table = sweep(CROSSROAD, [], [1, 2, 3], out, grid=grid, overrides=sets, workers=1, progress=False,
+                  log=lambda m: None)
+    assert (out / "max_range_m300_n_particles50_seed2" / "summary.csv").exists()
+    assert sorted(set(table["dsrc.max_range_m"])) == [300.0, 600.0] and set(table["seed"]) == {1, 2, 3}
+    ci = pd.read_csv(out / "sweep_stats.csv")
+    assert {"dsrc.max_range_m", "estimation.n_particles", "mechanism", "statistic", "mean", "ci_low", "ci_high",
+            "n_seeds"} <= set(ci.columns)
+    assert len(ci) == 2 * 2 * 4  # cells x mechanisms x statistics
+    row = ci[(ci["dsrc.max_range_m"] == 600.0) & (ci["mechanism"] == "centralized") & (ci["statistic"] == "rmse_m")].iloc[0]
+    v = table[(table["dsrc.max_range_m"] == 600.0) & (table["mechanism"] == "centralized")]["rmse_m"].to_numpy(float)
+    half = stats.t.ppf(0.975, 2) * v.std(ddof=1) / np.sqrt(3)
+    assert row["n_seeds"] == 3 and row["mean"] == pytest.approx(v.mean(), abs=1e-4)
+    assert row["ci_low"] == pytest.approx(v.mean() - half, abs=1e-4) and row["ci_high"] == pytest.approx(v.mean() + half, abs=1e-4)
+    assert (out / "sweep_ci.png").stat().st_size > 0 and not (out / "sweep_paired.csv").exists()
+    assert "| dsrc.max_range_m | estimation.n_particles | mechanism |" in (out / "sweep_stats.md").read_text()
+    # resuming finds every run complete
+    messages = []
+    sweep(CROSSROAD, [], [1, 2, 3], out, grid=grid, overrides=sets, workers=1, progress=False, log=messages.append)
+    assert messages == ["6 of 6 runs already complete; running 0"]
+
+
+@pytest.mark.parametrize("items, match", [
+    (["dsrc.max_range_m"], "not of the form"),
+    (["=1,2"], "not of the form"),
+    (["dsrc.max_range_m=300", "dsrc.max_range_m=600"], "twice"),
+    (["dsrc.max_range_m=300,300"], "a value twice"),
+    (["dsrc.max_range_m="], "no values"),
+])
+def test_bad_grid_options_are_named(items, match):
+    from icl_sumo.experiment.sweep import parse_grid
+
+    with pytest.raises(ConfigError, match=match):
+        parse_grid(items)
+
+
+def test_grid_values_keep_lists_whole():
+    from icl_sumo.experiment.sweep import parse_grid
+
+    g = parse_grid(['estimation.mechanisms=["raw","icl"],["raw"]', "icl.rule=varmin,random", "dsrc.loss=true,false"])
+    assert g == {"estimation.mechanisms": [["raw", "icl"], ["raw"]], "icl.rule": ["varmin", "random"],
+                 "dsrc.loss": [True, False]}
