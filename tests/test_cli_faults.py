@@ -383,6 +383,8 @@ CASES = [
     Case("sweep --grid of an unknown setting", SWEEP + ["--grid", "dsrc.range=1,2"], 2, r"^error: unknown key 'dsrc\.range'", "absent"),
     Case("sweep --grid value out of range", SWEEP + ["--grid", "dsrc.max_range_m=-5,600"], 2,
          r"^error: dsrc\.max_range_m = -5(\.0)? is out of range", "absent"),
+    Case("sweep --grid over the seed", SWEEP + ["--grid", "seed=1,2"], 2,
+         r"^error: --grid seed=\.\.\. is not a setting to sweep; give the seeds with --seeds 1,2,3$", "absent"),
     Case("sweep --workers 0", SWEEP + ["--workers", "0"], 2,
          r"^error: argument --workers: 0 is not allowed: expected 1 or more", "absent"),
     Case("sweep --out is a run folder", SWEEP, 2, r"^error: --out .* is the folder of a single run", "unchanged",

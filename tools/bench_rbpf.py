@@ -4,10 +4,10 @@
    synthetic input: time per step and the ratio, and how close their estimates are.
 2. The fast filter under decentralized loads, one bank step: the rush-hour-like load
    (F filters x M members x P particles, default 150 x 31 x 200) and a realistic 10%
-   penetration load (F filters of 1..4 members). Each with the road likelihood through
-   ``LaneMap.nearest_grouped`` (per vehicle, the default) and through plain
-   ``LaneMap.nearest`` (the previous path) on copies of the same bank, their ratio, and a
-   check that both give the same weights; and the lane-map queries alone.
+   penetration load (F filters of 1..4 members). Each with the compiled road measurement
+   (the default) and with its numpy reference (``estimation.compiled_kernels = false``)
+   on copies of the same bank, their ratio, and how far their weights differ (rounding
+   only); and the lane-map queries alone (plain ``nearest`` against ``nearest_grouped``).
 
 Usage::
 
@@ -22,6 +22,7 @@ from each vehicle's own EKF).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 import time
@@ -34,7 +35,7 @@ sys.path.insert(0, str(ROOT))  # run from a checkout without installing the pack
 sys.path.insert(0, str(ROOT / "tests"))  # the synthetic grid scenarios live with the tests
 
 from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
-from icl_sumo.comms.channel import RangeChannel  # noqa: E402
+from icl_sumo.comms.channel import DsrcChannel  # noqa: E402
 from icl_sumo.comms.config import DsrcConfig  # noqa: E402
 from icl_sumo.estimation.groups import host_pairs  # noqa: E402
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver  # noqa: E402
@@ -82,15 +83,6 @@ def bench_exact_vs_fast(lane_map, n_particles: int, n_vehicles: int, n_steps: in
     print(f"    error vs truth (second half): raw {raw:.2f} m, fast {err(fast_xy):.2f} m, exact {err(exact_xy):.2f} m")
 
 
-class _PlainNearest:
-    """A lane map with only ``nearest`` (the road likelihood then takes the ungrouped path)."""
-
-    def __init__(self, lane_map) -> None:
-        self._lm = lane_map
-
-    def nearest(self, *args, **kw):
-        return self._lm.nearest(*args, **kw)
-
 
 def _time_bank(bank, host, member, fi, repeat):
     times = []
@@ -114,7 +106,10 @@ def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, 
     fixes = receiver_fixes(sc)
     fi = fix_input_from_receiver(fixes[-1], sc.prn, pr_m=sc.pr_m[-1], sat_ecef_m=sc.sat_ecef_m[-1], frame=sc.frame, sigma_m=sc.sigma_m)
     # neighbourhoods: the nearest others (range large enough to fill them)
-    links = RangeChannel(DsrcConfig(max_range_m=1e6, max_neighbours=max_members)).deliver(fi.xy_m)
+    xy = np.asarray(fi.xy_m)
+    delivery = DsrcChannel(DsrcConfig(loss=False, max_range_m=1e5, max_neighbours=max_members)).deliver(
+        0.0, [f"v{i}" for i in range(len(xy))], xy)
+    links = delivery.links(xy, max_members)
     host, member, _own = host_pairs(np.arange(len(fi.xy_m)), links)
     if ragged:  # host + 0..max_members of its nearest others
         keep_n = rng.integers(0, max_members + 1, n_filters)
@@ -128,10 +123,10 @@ def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, 
     for _ in range(5):  # warm-up (the first update conditions the fresh filters)
         bank.step(0.1, host, member, fi)
     old = copy.deepcopy(bank)
-    old.lane_map = _PlainNearest(lane_map)
+    old.config = dataclasses.replace(cfg, compiled_kernels=False)  # the numpy reference
     t_new = _time_bank(bank, host, member, fi, repeat)
     t_old = _time_bank(old, host, member, fi, repeat)
-    same = np.array_equal(bank.log_w, old.log_w) and np.array_equal(bank.bias_m, old.bias_m)
+    same = float(np.max(np.abs(np.exp(bank.log_w) - np.exp(old.log_w))))
     xy = np.asarray(fi.xy_m)[member][:, None, :] - np.einsum("kds,kps->kpd", fi.bias_to_xy[member], bank.bias_m[host])
     grp = member[:, None]
     tq_old, tq_new = [], []
@@ -146,8 +141,9 @@ def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, 
     tqo, tqn = np.median(tq_old), np.median(tq_new)
     print(f"[2] {label}: {n_filters} filters x {k / n_filters:.1f} members (mean) x P={n_particles} "
           f"= {k * n_particles:,} corrected positions per step, S={len(sc.prn)}")
-    print(f"    bank step: nearest {t_old * 1e3:.0f} ms -> grouped {t_new * 1e3:.0f} ms, ratio {t_old / t_new:.1f}x "
-          f"(same weights after {repeat} steps: {same}); {t_new * 10:.2f} s of CPU per simulated second at 10 Hz")
+    print(f"    bank step: numpy {t_old * 1e3:.0f} ms -> compiled {t_new * 1e3:.0f} ms, ratio {t_old / t_new:.1f}x "
+          f"(largest weight difference after {repeat} steps: {same:.1e}); {t_new * 10:.2f} s of CPU per simulated "
+          f"second at 10 Hz")
     print(f"    lane-map query alone: nearest {tqo * 1e3:.0f} ms -> nearest_grouped {tqn * 1e3:.0f} ms, "
           f"ratio {tqo / tqn:.1f}x")
 

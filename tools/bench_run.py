@@ -32,6 +32,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import tomllib
 import time
 from pathlib import Path
 
@@ -75,7 +76,8 @@ def run_case(code: Path, scenario: str, out: Path, pen: float, dur: float, every
     man = json.loads((out / "manifest.json").read_text())
     share = man.get("time_share", {})
     return {
-        "penetration": pen, "duration_s": dur, "update_every": every if every is not None else 5,
+        "penetration": pen, "duration_s": dur,
+        "update_every": tomllib.loads((out / "config.toml").read_text())["estimation"]["update_every"],
         "measured_wall_s": float(man["measured_wall_s"]), "process_wall_s": wall,
         "estimation": share.get("estimation_s", 0.0), "gnss": share.get("gnss_s", 0.0), "sumo": share.get("sumo_s", 0.0),
         "peak_rss_mb": usage.ru_maxrss / 1024.0, "peak_vehicles": man.get("peak_vehicles"),
@@ -128,7 +130,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     codes = [Path(c).resolve() for c in (args.code or [str(ROOT)])]
     cases = [parse_case(c) for c in (args.case or DEFAULT_CASES)]
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_run_"))
+    out = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="bench_run_"))
     out.mkdir(parents=True, exist_ok=True)
     # SUMO alone first (the reference of every ratio): the penetration-0 case asked for,
     # or 60 s when none was

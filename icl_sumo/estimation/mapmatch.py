@@ -211,7 +211,7 @@ def road_measurement(
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
     heading = _direction(x.shape, vel_mps, heading_min_speed_mps, heading_deg)
-    if compiled:
+    if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
                                  min_sigma_m)
     q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False)

@@ -12,6 +12,7 @@ from numpy's / scipy's own implementations there).
 
 from __future__ import annotations
 
+# error_model="numpy": a division by zero gives inf / NaN as numpy's does (no exception)
 import math
 
 import numpy as np
@@ -22,7 +23,7 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _DEG = math.pi / 180.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ndtr(a):
     """Standard normal CDF, in the form of cephes' ``ndtr`` (scipy): erf near 0, erfc in
     the tails (no cancellation)."""
@@ -40,14 +41,14 @@ def _ndtr(a):
     return 1.0 - y if x > 0.0 else y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _gauss(a):
     """The standard normal density; 0 where it underflows (the slow path of ``exp``)."""
     e = 0.5 * a * a
     return 0.0 if e > 700.0 else math.exp(-e) * _INV_SQRT_2PI
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
     """The measurement of one position: lane ``ln`` (-1: none), lateral offset ``d`` (0 if
     none), lane normal ``(nx, ny)``, lane width ``w``, covariance ``[[cxx, cxy], [cyx,
@@ -56,7 +57,7 @@ def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
     c = -nx
     s_ = ny
     var = cxx * c * c - 2.0 * cxy * s_ * c + cyy * s_ * s_
-    s = math.sqrt(var if var > min2 else min2)
+    s = math.sqrt(min2 if var <= min2 else var)  # a NaN variance stays NaN, as np.maximum keeps it
     half = 0.5 * w
     ad = abs(d)
     z = _ndtr((half - ad) / s) - _ndtr((-half - ad) / s)
@@ -75,10 +76,11 @@ def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
     if lik > floor:
         g = (m - d) / (s * s)
         return math.log(lik), (cxx * nx + cxy * ny) * g, (cyx * nx + cyy * ny) * g, rt, s, g
-    return math.log(floor), 0.0, 0.0, 1.0, s, 0.0
+    # not above the floor: the floor's log (a NaN likelihood stays NaN, as np.maximum keeps it)
+    return math.log(floor if lik <= floor else lik), 0.0, 0.0, 1.0, s, 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma,
                log_lik, shift, normal, ratio, sigma, gain, lane_out):
     """The measurement from a lane query's fields, per position ``i`` (arrays ``[n]``):
@@ -109,7 +111,7 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         lane_out[o] = lane[i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
                    seg_width, lim, cov, inner, floor, min_sigma, log_lik, shift, normal, ratio, sigma, gain, lane_out):
     """The lane query and the measurement in one pass: for each group ``j`` its points

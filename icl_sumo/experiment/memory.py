@@ -22,7 +22,7 @@ _M_MMAP_THRESHOLD = -3
 #: allocations below this come from the heap, not fresh mmap'ed pages
 MMAP_THRESHOLD_BYTES = 1 << 30
 #: freed memory at the top of the heap is kept up to this much
-TRIM_THRESHOLD_BYTES = 2 << 30
+TRIM_THRESHOLD_BYTES = (1 << 31) - 1  # mallopt takes a C int
 
 
 def keep_freed_memory() -> bool:

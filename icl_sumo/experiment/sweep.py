@@ -57,7 +57,7 @@ class SweepPoint:
     def name(self) -> str:
         """The run folder's name: ``pen<rate>_seed<seed>`` for a penetration grid (the
         folders of earlier sweeps), else ``<key><value>_..._seed<seed>`` with each key's
-        last part (``max_range_m300_penetration0.1_seed2``)."""
+        last part, the penetration rate first when it is swept (``penetration0.1_max_range_m300_seed2``)."""
         if [k for k, _ in self.settings] == [PENETRATION_KEY]:
             return f"pen{self.settings[0][1]:g}_seed{self.seed}"
         parts = [f"{k.rsplit('.', 1)[-1]}{_value_text(v)}" for k, v in self.settings]
@@ -111,10 +111,14 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
                               f"--grid dsrc.max_range_m=300,600")
         if key in grid:
             raise ConfigError(f"--grid names {key} twice; give all its values in one --grid {key}=V1,V2")
+        if key == "seed":
+            raise ConfigError("--grid seed=... is not a setting to sweep; give the seeds with --seeds 1,2,3")
         values = [_parse_value(v) for v in split_values(raw)]
         if not values:
             raise ConfigError(f"--grid {key} has no values; write --grid {key}=V1,V2,...")
-        if len({repr(v) for v in values}) != len(values):
+        if len({json.dumps(v, sort_keys=True) for v in values}) != len(values) or \
+                len({v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)}) != \
+                sum(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             raise ConfigError(f"--grid {key} lists a value twice ({raw}); give each once")
         grid[key] = values
     return grid
@@ -441,7 +445,7 @@ def stats_markdown(ci: pd.DataFrame, keys: Sequence[str]) -> str:
     if ci.empty:
         return "(no complete runs)\n"
     stats_ = [s for s in SEED_STATISTICS if s in set(ci["statistic"])]
-    head = [*cols, "mechanism", *stats_, "seeds"]
+    head = [*cols, "mechanism", *stats_, "seeds (fewest)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, g in ci.groupby([*cols, "mechanism"], sort=False, dropna=False):
         key = key if isinstance(key, tuple) else (key,)
@@ -451,7 +455,7 @@ def stats_markdown(ci: pd.DataFrame, keys: Sequence[str]) -> str:
             r = by.loc[stat]
             cells.append(f"{r['mean']:.2f}" if not np.isfinite(r["ci_low"]) else
                          f"{r['mean']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
-        lines.append("| " + " | ".join([*(str(k) for k in key), *cells, str(int(by["n_seeds"].max()))]) + " |")
+        lines.append("| " + " | ".join([*(str(k) for k in key), *cells, str(int(by["n_seeds"].min()))]) + " |")
     return "\n".join(lines) + "\n\nMean over seeds [95 % t-interval over seeds].\n"
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2, best_seg, best_t):
     """For each group ``j``: points ``g0[j]:g1[j]`` of ``px, py`` against the candidate
     segments ``cand[c0[j]:c1[j]]`` (ascending). Writes, per point, the squared distance to

@@ -77,3 +77,21 @@ def test_shared_rows_keeps_one_covariance_per_vehicle():
     assert rows.shape == (15, 2, 2) and inner == 1
     rows, inner = shared_rows(np.eye(2), (4, 6))
     assert rows.shape == (1, 2, 2) and inner == 24
+
+
+def test_compiled_edge_cases_match_the_numpy_form(annarbor_net):
+    """No positions, a zero cross-lane sigma (no floor) and a NaN covariance give what the
+    numpy form gives (empty arrays; inf / NaN arithmetic, no exception)."""
+    lm = LaneMap.from_net(annarbor_net)
+    x0 = float(lm.seg_a_m[0, 0]) + 0.3
+    y0 = float(lm.seg_a_m[0, 1])
+    empty = road_measurement(lm, np.zeros((0, 5)), np.zeros((0, 5)), np.eye(2), floor=1e-3, compiled=True)
+    assert empty.log_lik.shape == (0, 5) and empty.shift_m.shape == (0, 5, 2)
+    for cov in (np.zeros((1, 1, 2, 2)), np.full((1, 1, 2, 2), np.nan)):
+        kw = dict(floor=1e-3, min_sigma_m=0.0, group=np.zeros((1, 1), int))
+        with np.errstate(all="ignore"):
+            a = road_measurement(lm, [[x0]], [[y0]], cov, compiled=False, **kw)
+            b = road_measurement(lm, [[x0]], [[y0]], cov, compiled=True, **kw)
+        np.testing.assert_array_equal(b.lane, a.lane)
+        for field in ("log_lik", "sigma_m"):
+            np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9, equal_nan=True, err_msg=field)

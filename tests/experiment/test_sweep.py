@@ -98,6 +98,8 @@ def test_a_grid_over_any_setting_with_intervals_over_seeds(tmp_path, isolated_ca
     (["dsrc.max_range_m=300", "dsrc.max_range_m=600"], "twice"),
     (["dsrc.max_range_m=300,300"], "a value twice"),
     (["dsrc.max_range_m="], "no values"),
+    (["dsrc.max_range_m=1e3,1000"], "a value twice"),
+    (["seed=1,2"], "--seeds"),
 ])
 def test_bad_grid_options_are_named(items, match):
     from icl_sumo.experiment.sweep import parse_grid
