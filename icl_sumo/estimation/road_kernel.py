@@ -18,6 +18,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..network.lane_kernels import nearest_candidate
+
 _SQRT1_2 = 0.7071067811865476
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _DEG = math.pi / 180.0
@@ -80,6 +82,20 @@ def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
     return math.log(floor if lik <= floor else lik), 0.0, 0.0, 1.0, s, 0.0
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out):
+    """Write one position's terms ``t`` (:func:`_terms`), normal and lane to output row ``o``."""
+    log_lik[o] = t[0]
+    shift[o, 0] = t[1]
+    shift[o, 1] = t[2]
+    ratio[o] = t[3]
+    sigma[o] = t[4]
+    gain[o] = t[5]
+    normal[o, 0] = nx
+    normal[o, 1] = ny
+    lane_out[o] = ln
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma,
                log_lik, shift, normal, ratio, sigma, gain, lane_out):
@@ -100,15 +116,7 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         ny = math.sin(h)
         t = _terms(lane[i], 0.0 if math.isnan(dd) else dd, nx, ny, 1.0 if math.isnan(w) else w,
                    cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
-        log_lik[o] = t[0]
-        shift[o, 0] = t[1]
-        shift[o, 1] = t[2]
-        ratio[o] = t[3]
-        sigma[o] = t[4]
-        gain[o] = t[5]
-        normal[o, 0] = nx
-        normal[o, 1] = ny
-        lane_out[o] = lane[i]
+        _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -126,21 +134,7 @@ def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
         for i in range(g0[j], g1[j]):
             qx = px[i]
             qy = py[i]
-            bd = np.inf
-            bs = -1
-            for c in range(a, b):
-                s = cand[c]
-                ex = qx - ax[s]
-                ey = qy - ay[s]
-                sdx = dx[s]
-                sdy = dy[s]
-                t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
-                ex = ex - t * sdx
-                ey = ey - t * sdy
-                d2 = ex * ex + ey * ey
-                if d2 < bd:
-                    bd = d2
-                    bs = s
+            bd, bs, _t = nearest_candidate(qx, qy, a, b, cand, ax, ay, dx, dy, inv_len2)
             o = dest[i]
             r = o // inner
             dist = math.sqrt(bd)
@@ -158,15 +152,7 @@ def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
                 ny = 0.0
                 w = 1.0
             t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
-            log_lik[o] = t[0]
-            shift[o, 0] = t[1]
-            shift[o, 1] = t[2]
-            ratio[o] = t[3]
-            sigma[o] = t[4]
-            gain[o] = t[5]
-            normal[o, 0] = nx
-            normal[o, 1] = ny
-            lane_out[o] = ln
+            _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 def shared_rows(cov_m2: np.ndarray, shape: tuple) -> tuple[np.ndarray, int]:

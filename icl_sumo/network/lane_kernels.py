@@ -15,38 +15,45 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def nearest_candidate(qx, qy, a, b, cand, ax, ay, dx, dy, inv_len2):
+    """The nearest of the candidate segments ``cand[a:b]`` (ascending: the lowest index
+    wins exact ties) to the point ``(qx, qy)``: ``(squared distance, segment, foot t)``,
+    segment -1 when there is no candidate. Segment arrays ``ax .. inv_len2`` are the lane
+    map's packed columns, indexed by segment."""
+    bd = np.inf
+    bs = -1
+    bt = 0.0
+    for c in range(a, b):
+        s = cand[c]
+        ex = qx - ax[s]
+        ey = qy - ay[s]
+        sdx = dx[s]
+        sdy = dy[s]
+        t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
+        ex = ex - t * sdx
+        ey = ey - t * sdy
+        d2 = ex * ex + ey * ey
+        if d2 < bd:
+            bd = d2
+            bs = s
+            bt = t
+    return bd, bs, bt
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2, best_seg, best_t):
     """For each group ``j``: points ``g0[j]:g1[j]`` of ``px, py`` against the candidate
     segments ``cand[c0[j]:c1[j]]`` (ascending). Writes, per point, the squared distance to
     the nearest candidate (``best_d2``), its segment (``best_seg``; the lowest index among
     exact ties) and the foot parameter ``t`` in [0, 1] (``best_t``). Points of groups
-    without candidates are left as they are. Segment arrays ``ax .. inv_len2`` are the
-    lane map's packed columns, indexed by segment."""
+    without candidates are left as they are."""
     for j in range(g0.size):
         a, b = c0[j], c1[j]
         if b <= a:
             continue
         for i in range(g0[j], g1[j]):
-            qx = px[i]
-            qy = py[i]
-            bd = np.inf
-            bs = -1
-            bt = 0.0
-            for c in range(a, b):
-                s = cand[c]
-                ex = qx - ax[s]
-                ey = qy - ay[s]
-                sdx = dx[s]
-                sdy = dy[s]
-                t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
-                ex = ex - t * sdx
-                ey = ey - t * sdy
-                d2 = ex * ex + ey * ey
-                if d2 < bd:
-                    bd = d2
-                    bs = s
-                    bt = t
+            bd, bs, bt = nearest_candidate(px[i], py[i], a, b, cand, ax, ay, dx, dy, inv_len2)
             if bs >= 0:
                 best_d2[i] = bd
                 best_seg[i] = bs
