@@ -34,6 +34,7 @@ import resource
 import shlex
 import signal
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -238,6 +239,30 @@ def gnss_steps_per_epoch(scenario: Scenario) -> int:
     return k
 
 
+#: the run folder's SUMO configuration of the measured period (for sumo-gui)
+SUMO_CONFIGURATION = "replay.sumocfg"
+
+
+def _sumo_configuration(inputs, scenario: Scenario, out: Path, log) -> bool:
+    """Write ``replay.sumocfg``: the run's SUMO options (``sumo_command``: the network,
+    routes, seed and the cached warm-up state it starts from) ending with the measured
+    period, written by SUMO itself (``--save-configuration``), so that ``sumo-gui -c
+    replay.sumocfg`` in the run folder shows the traffic the numbers come from. Paths are
+    absolute (the cache's files). A SUMO that cannot write it costs the run nothing: one
+    line says so and the run goes on. Returns whether it was written."""
+    end = scenario.sumo.warmup_s + scenario.sumo.duration_s
+    args = [str(sumo_binary("sumo")), *inputs.sumo_cmd[1:], "--end", repr(float(end)),
+            "--save-configuration", str(out / SUMO_CONFIGURATION)]
+    try:
+        subprocess.run(args, capture_output=True, timeout=120, check=True)
+        return True
+    except (OSError, subprocess.SubprocessError) as exc:
+        (log or (lambda m: print(m, file=sys.stderr)))(
+            f"note: no {SUMO_CONFIGURATION} in the run folder (SUMO could not write it: {type(exc).__name__}); "
+            f"the manifest's sumo_command replays the traffic instead")
+        return False
+
+
 def _versions() -> dict:
     out = {"python": platform.python_version()}
     for pkg in ("icl_sumo", "eclipse-sumo", "libsumo", "sumolib", "numpy", "scipy", "numba", "pandas", "pyproj",
@@ -366,6 +391,8 @@ def run_scenario(
     try:
         reserve = SpaceReserve(out)  # room for the final manifest, should the run fill the disk
         atomic_write_text(out / "config.toml", tomli_w.dumps(scenario_to_dict(scenario)))
+        if _sumo_configuration(inputs, scenario, out, cache_log):
+            manifest["sumo_gui"] = f"sumo-gui -c {SUMO_CONFIGURATION}"
         atomic_write_json(out / "manifest.json", manifest)
     except BaseException as exc:
         _remove_run_folder(out, created)

@@ -138,3 +138,10 @@ def test_manifest_commands_replay_the_traffic_with_the_sumo_binary(tmp_path, iso
     assert run_cmd[run_cmd.index("--load-state") + 1] == cached
     proc = subprocess.run([str(sumo_binary("sumo")), *run_cmd[1:], "--end", "3"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+    # ... and the run folder's SUMO configuration is the same run, for sumo-gui
+    assert manifest["sumo_gui"] == "sumo-gui -c replay.sumocfg"
+    cfg = (out / "replay.sumocfg").read_text()
+    assert cached in cfg and 'name="replay.sumocfg"' not in cfg
+    proc = subprocess.run([str(sumo_binary("sumo")), "-c", str(out / "replay.sumocfg"), "--end",
+                           str(float(run_cmd[run_cmd.index("--begin") + 1]) + 1.0)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
