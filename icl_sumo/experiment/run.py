@@ -329,7 +329,7 @@ def _create_run_folder(out_dir: Path) -> list[Path]:
 
 def _remove_run_folder(out: Path, created: list[Path]) -> None:
     """Undo a run folder in which nothing was recorded: our files, then the folders we made."""
-    for name in ("config.toml", "manifest.json", "agreement.csv", "dsrc.csv", SpaceReserve.NAME):
+    for name in ("config.toml", "manifest.json", SUMO_CONFIGURATION, "agreement.csv", "dsrc.csv", SpaceReserve.NAME):
         try:
             (out / name).unlink()
         except FileNotFoundError:
