@@ -296,3 +296,142 @@ def plot_sweep(table: pd.DataFrame, png: Path, paired: pd.DataFrame | None = Non
     ax.set_title("Localization error against penetration rate (mean over seeds, min-max bars;\n"
                  "dashed: the vehicles connected at the lowest rate)", fontsize=9)
     return _save(plt, fig, png)
+
+
+def vehicle_mean_errors(table: pd.DataFrame, mechanism: str) -> pd.Series:
+    """Each vehicle's mean horizontal error of ``mechanism`` over its recorded epochs [m]."""
+    return table.groupby("vehicle_id")[f"{mechanism}_err_m"].mean()
+
+
+def plot_error_map(table: pd.DataFrame, lanes, out, mechanisms, *, margin_m: float = 40.0,
+                   max_points_per_vehicle: int = 400, title: str = ""):
+    """Where each connected vehicle drove, coloured by its mean error: one panel per mechanism.
+
+    ``table``: rows of ``vehicles.csv`` (``vehicle_id``, true ``x_m``, ``y_m``,
+    ``<mechanism>_err_m``); ``lanes``: the network's lane shapes
+    (:func:`icl_sumo.network.info.lane_polylines`), drawn light grey, or None; ``out``: a
+    path or a binary file object the PNG goes to (as ``savefig`` takes it);
+    ``mechanisms``: the panels, e.g. ``["raw", "icl"]``. Every recorded position is a dot
+    (at most ``max_points_per_vehicle`` per vehicle, evenly spaced) in the colour of that
+    vehicle's mean error (:func:`vehicle_mean_errors`) on one colour scale shared by the
+    panels, with a colour bar in metres, and its last position a larger dot ringed in
+    black (a standing vehicle is that dot); the view is the vehicles' extent plus
+    ``margin_m``. Returns ``out``.
+    """
+    from matplotlib.collections import LineCollection
+
+    plt = _pyplot()
+    pts = _thinned_positions(table, max_points_per_vehicle)
+    last = table.groupby("vehicle_id", sort=False)[["x_m", "y_m"]].last().reset_index()
+    means = {m: vehicle_mean_errors(table, m) for m in mechanisms}
+    vmax = max(float(np.nanmax(s.to_numpy(float))) for s in means.values()) if len(pts) else 1.0
+    vmax = vmax if np.isfinite(vmax) and vmax > 0 else 1.0
+    x0, x1, y0, y1 = _extent(pts["x_m"].to_numpy(float), pts["y_m"].to_numpy(float), margin_m)
+    fig, axes = plt.subplots(1, len(mechanisms), figsize=(5.6 * len(mechanisms) + 0.8, 5.6), dpi=110, squeeze=False)
+    dots = None
+    for ax, mech in zip(axes.ravel(), mechanisms):
+        if lanes:
+            ax.add_collection(LineCollection(lanes, linewidths=0.7, colors="0.78", zorder=1))
+        colour = pts["vehicle_id"].map(means[mech]).to_numpy(float)
+        order = np.argsort(colour, kind="stable")  # the largest errors drawn last, on top
+        dots = ax.scatter(pts["x_m"].to_numpy(float)[order], pts["y_m"].to_numpy(float)[order], c=colour[order],
+                          s=10, cmap="viridis", vmin=0.0, vmax=vmax, linewidths=0, zorder=2)
+        ax.scatter(last["x_m"], last["y_m"], c=last["vehicle_id"].map(means[mech]).to_numpy(float), s=46,
+                   cmap="viridis", vmin=0.0, vmax=vmax, edgecolors="k", linewidths=0.6, zorder=3)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        overall = float(np.nanmean(means[mech].to_numpy(float))) if len(means[mech]) else float("nan")
+        ax.set_title(f"{mech}: vehicles' mean error (mean {overall:.2f} m)", fontsize=10)
+        ax.grid(alpha=0.2)
+    if dots is not None:
+        fig.colorbar(dots, ax=axes.ravel().tolist(), shrink=0.85, label="vehicle's mean horizontal error [m]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def _thinned_positions(table: pd.DataFrame, per_vehicle: int) -> pd.DataFrame:
+    """At most ``per_vehicle`` evenly spaced rows of each vehicle (its true x_m, y_m)."""
+    d = table[["vehicle_id", "x_m", "y_m"]]
+    rank = d.groupby("vehicle_id").cumcount()
+    count = d.groupby("vehicle_id")["x_m"].transform("size")
+    step = np.maximum(1, np.ceil(count / per_vehicle)).astype(int)
+    return d[(rank % step) == 0]
+
+
+def _extent(x: np.ndarray, y: np.ndarray, margin_m: float) -> tuple[float, float, float, float]:
+    """The points' bounding box plus ``margin_m`` (and at least 100 m wide and high)."""
+    if len(x) == 0:
+        return 0.0, 100.0, 0.0, 100.0
+    cx, cy = (x.min() + x.max()) / 2, (y.min() + y.max()) / 2
+    hw = max((x.max() - x.min()) / 2 + margin_m, 50.0)
+    hh = max((y.max() - y.min()) / 2 + margin_m, 50.0)
+    return cx - hw, cx + hw, cy - hh, cy + hh
+
+
+def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=None, title: str = "") -> Path:
+    """A study's statistics (one panel each) per arm and mechanism: mean over seeds with the
+    95 % t-interval as bars (:func:`icl_sumo.experiment.sweep.seed_intervals`).
+
+    With ``x`` (a grid setting) the lines run against it; an arm without that setting is
+    drawn as a horizontal line with its interval as a band (e.g. varmin weights beside
+    constant alphas). Without ``x`` every cell is a point on a categorical axis.
+    """
+    plt = _pyplot()
+    labels = labels or {}
+    x_col = None if x is None else ("penetration" if x == "traffic.penetration" else x)
+    stats_ = [s for s in statistics if s in set(ci["statistic"])]
+    n = max(1, len(stats_))
+    ncol = min(n, 3)
+    nrow = (n + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.4 * ncol, 4.0 * nrow), dpi=110, squeeze=False)
+    multi_arm = ci["arm"].nunique() > 1
+    setting_cols = [c for c in ci.columns if c not in ("arm", "mechanism", "statistic", "mean", "ci_low", "ci_high",
+                                                       "sd", "n_seeds", "interval")]
+    for ax, stat in zip(axes.ravel(), stats_):
+        d = ci[ci["statistic"] == stat]
+        if x_col is None:
+            cells = d[["arm", *setting_cols]].astype(str).agg(", ".join, axis=1)
+            order = list(dict.fromkeys(cells))
+            groups = list(d.assign(_cell=cells).groupby("mechanism", sort=False))
+            for j, (mech, m) in enumerate(groups):
+                pos = np.array([order.index(c) for c in m["_cell"]]) + (j - (len(groups) - 1) / 2) * 0.08
+                y = m["mean"].to_numpy(float)
+                err = np.vstack([y - m["ci_low"].to_numpy(float), m["ci_high"].to_numpy(float) - y])
+                ax.errorbar(pos, y, yerr=np.nan_to_num(err), fmt="o", capsize=3, label=labels.get(mech, mech))
+            ax.set_xticks(range(len(order)), order, rotation=25, fontsize=7, ha="right")
+        else:
+            xs = pd.to_numeric(d[x_col], errors="coerce")
+            lo_x, hi_x = (float(xs.min()), float(xs.max())) if xs.notna().any() else (0.0, 1.0)
+            for (arm, mech), m in d.groupby(["arm", "mechanism"], sort=False):
+                name = labels.get(mech, mech) + (f" ({arm})" if multi_arm else "")
+                mx = pd.to_numeric(m[x_col], errors="coerce")
+                if mx.notna().any():
+                    m = m.assign(_x=mx).sort_values("_x")
+                    y = m["mean"].to_numpy(float)
+                    err = np.vstack([y - m["ci_low"].to_numpy(float), m["ci_high"].to_numpy(float) - y])
+                    ax.errorbar(m["_x"].to_numpy(float), y, yerr=np.nan_to_num(err), marker="o", capsize=3,
+                                label=name)
+                else:
+                    for _, r in m.iterrows():
+                        line = ax.axhline(r["mean"], ls="--", lw=1.2, label=name)
+                        if np.isfinite(r["ci_low"]):
+                            ax.axhspan(r["ci_low"], r["ci_high"], color=line.get_color(), alpha=0.15)
+            ax.set_xlim(lo_x - 0.05 * (hi_x - lo_x or 1), hi_x + 0.05 * (hi_x - lo_x or 1))
+            ax.set_xlabel(x_col)
+        ax.set_ylabel(stat.replace("_m", " [m]").replace("_pct", " [%]"))
+        ax.set_title(stat, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(stats_):]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(plt, fig, png)
