@@ -1,0 +1,169 @@
+"""``icl_sumo report DIR``: one self-contained report.html of a run, sweep or study folder,
+checked with html.parser on a tiny real run (crossroad4, Plymouth network) and on sweep
+and study folders assembled from copies of it."""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+from html.parser import HTMLParser
+
+import pytest
+
+from icl_sumo.cli import main
+from icl_sumo.constants import OSM_ATTRIBUTION
+from icl_sumo.errors import IclError
+from icl_sumo.report.html import markdown_html, write_report
+from icl_sumo.settings import PROJECT_ROOT
+
+CROSSROAD = str(PROJECT_ROOT / "scenarios" / "crossroad4")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+class Page(HTMLParser):
+    """What a report is made of: images, tables (rows of cells), figure captions, text."""
+
+    def __init__(self, text: str):
+        super().__init__()
+        self.images, self.tables, self.captions, self.pre, self.text = [], [], 0, [], []
+        self._in_cell = self._in_pre = False
+        self.feed(text)
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.images.append(attrs)
+        elif tag == "table":
+            self.tables.append([])
+        elif tag == "tr":
+            self.tables[-1].append([])
+        elif tag in ("td", "th"):
+            self.tables[-1][-1].append("")
+            self._in_cell = True
+        elif tag == "figcaption":
+            self.captions += 1
+        elif tag == "pre":
+            self._in_pre = True
+            self.pre.append("")
+        elif tag in ("script", "link"):
+            raise AssertionError(f"a self-contained report has no <{tag}>")
+
+    def handle_endtag(self, tag):
+        self._in_cell = False if tag in ("td", "th") else self._in_cell
+        self._in_pre = False if tag == "pre" else self._in_pre
+
+    def handle_data(self, data):
+        self.text.append(data)
+        if self._in_cell:
+            self.tables[-1][-1][-1] += data
+        if self._in_pre:
+            self.pre[-1] += data
+
+    def cells(self) -> set[str]:
+        return {c.strip() for t in self.tables for r in t for c in r}
+
+
+def _check_page(path) -> Page:
+    """Every figure an embedded PNG that decodes, with alt text and a caption; every table
+    with rows; the attribution on the page."""
+    page = Page(path.read_text(encoding="utf-8"))
+    assert page.images, "no figures"
+    for img in page.images:
+        prefix = "data:image/png;base64,"
+        assert img["src"].startswith(prefix) and img.get("alt")
+        assert base64.b64decode(img["src"][len(prefix):], validate=True).startswith(PNG_MAGIC)
+    assert page.captions == len(page.images)
+    assert page.tables and all(len(t) >= 1 and all(len(r) >= 1 for r in t) for t in page.tables)
+    assert OSM_ATTRIBUTION in "".join(page.text) and "ODbL" in "".join(page.text)
+    return page
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, net_cache):
+    """A 3-s crossroad4 run with raw and centralized (about 5 s)."""
+    out = tmp_path_factory.mktemp("report") / "run"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ICL_SUMO_CACHE", str(net_cache))
+        rc = main(["run", CROSSROAD, "--out", str(out), "--no-progress", "--duration", "3",
+                   "--set", 'estimation.mechanisms=["raw","centralized"]'])
+    assert rc == 0
+    return out
+
+
+def _copy(run, dest):
+    shutil.copytree(run, dest, ignore=shutil.ignore_patterns("report.html", "error_map.png"))
+    return dest
+
+
+def _fake_sweep(run, folder):
+    """A sweep folder of two copies of the run (a sweep's files, made by hand)."""
+    folder.mkdir()
+    _copy(run, folder / "alpha0.2_seed1")
+    _copy(run, folder / "alpha0.5_seed1")
+    (folder / "sweep.json").write_text(json.dumps({"grid": {"icl.alpha": [0.2, 0.5]}, "seeds": [1],
+                                                   "overrides": [], "penetrations": [], "scenario": CROSSROAD}))
+    (folder / "sweep_stats.md").write_text(
+        "| icl.alpha | mechanism | rmse_m | seeds |\n|---|---|---|---|\n| 0.2 | raw | 2.99 [1.0, 4.0] | 1 |\n"
+        "| 0.5 | centralized | 1.24 [0.9, 1.5] | 1 |\n\nMean over seeds [95 % t-interval over seeds].\n")
+    shutil.copy(run / "error_cdf.png", folder / "sweep_ci.png")
+    return folder
+
+
+def test_run_report_embeds_figures_tables_settings_and_map(tiny_run, net_cache, monkeypatch):
+    monkeypatch.setenv("ICL_SUMO_CACHE", str(net_cache))
+    out = write_report(tiny_run)
+    assert out == tiny_run / "report.html"
+    page = _check_page(out)
+    assert (tiny_run / "error_map.png").read_bytes().startswith(PNG_MAGIC)
+    alts = [img["alt"] for img in page.images]
+    assert alts[0] == "error_map.png" and {"error_cdf.png", "dsrc_pdr.png"} <= set(alts)
+    assert {"raw", "centralized", "complete", "crossroad4", "libsumo"} <= page.cells()
+    assert any("[network]" in p and 'name = "plymouth"' in p for p in page.pre)  # the resolved scenario
+    assert "Run status: complete" in "".join(page.text)
+
+
+def test_incomplete_run_is_flagged_and_a_missing_network_leaves_out_the_roads(tiny_run, tmp_path):
+    run = _copy(tiny_run, tmp_path / "run")
+    manifest = json.loads((run / "manifest.json").read_text())
+    (run / "manifest.json").write_text(json.dumps(manifest | {"status": "interrupted"}))
+    config = (run / "config.toml").read_text().replace('name = "plymouth"', 'name = "no_such_network"')
+    (run / "config.toml").write_text(config)
+    text = "".join(_check_page(write_report(run, tmp_path / "r.html")).text)
+    assert "INTERRUPTED" in text and "did not complete" in text
+    assert "The network could not be loaded" in text and (run / "error_map.png").is_file()
+
+
+def test_sweep_and_study_reports(tiny_run, tmp_path):
+    sweep = _fake_sweep(tiny_run, tmp_path / "sweep")
+    page = _check_page(write_report(sweep))
+    assert {"alpha0.2_seed1", "alpha0.5_seed1", "2.99 [1.0, 4.0]"} <= page.cells()
+    assert "2 runs, all complete." in "".join(page.text)
+
+    study = tmp_path / "study"
+    study.mkdir()
+    shutil.move(str(sweep), study / "arm_a")
+    (study / "study.json").write_text(json.dumps({"name": "tiny", "description": "two arms <of one>",
+                                                  "seeds": [1], "scenario": CROSSROAD}))
+    (study / "study_table.md").write_text("| arm | rmse_m |\n|---|---|\n| arm_a | 1.0 [0.5, 1.5] |\n")
+    shutil.copy(tiny_run / "error_cdf.png", study / "study_rmse.png")
+    page = _check_page(write_report(study))
+    assert {"tiny", "arm_a", "1.0 [0.5, 1.5]", "alpha0.2_seed1"} <= page.cells()
+    assert "two arms <of one>" in "".join(page.text)  # escaped in the file, text again when parsed
+    assert {img["alt"] for img in page.images} == {"study_rmse.png", "sweep_ci.png"}
+
+
+def test_markdown_tables_are_escaped():
+    out = markdown_html("# Title\n\n| a | b \\| c |\n|:--|--:|\n| <x> | 1 |\n\nnote & more\n")
+    assert "<th>b | c</th>" in out and "&lt;x&gt;" in out and "<x>" not in out
+    assert "<h3>Title</h3>" in out and "<p>note &amp; more</p>" in out
+
+
+def test_other_folders_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(IclError, match="is not a run, sweep or study folder .*give a folder written by run"):
+        write_report(tmp_path)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
