@@ -77,6 +77,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address for a cluster")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    p = sub.add_parser("study", help="run a named study (studies/<name>.toml) and write its table and figure")
+    p.add_argument("study", help="study file or name, e.g. studies/ring4 (studies/ring4.toml)")
+    p.add_argument("--seeds", metavar="S1,S2,...", help="root seeds (default: the study's)")
+    p.add_argument("--duration", type=float, metavar="S", help="measured seconds of each run (default: the study's)")
+    p.add_argument("--grid", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                   help="replace the values of one of the study's grid settings (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="scenario override for every run of the study (repeatable)")
+    p.add_argument("--out", type=Path, help="study folder (default: runs/study_<name>; re-running resumes it)")
+    p.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (1: run in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address for a cluster")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("report", help="turn a run, sweep or study folder into one self-contained report.html")
+    p.add_argument("folder", type=Path, help="a run, sweep or study folder")
+    p.add_argument("--out", type=Path, help="report file (default: <folder>/report.html)")
+
     p = sub.add_parser("show", help="print a scenario's fully resolved settings (TOML)")
     _add_run_options(p)
 
@@ -117,6 +134,26 @@ def _cmd_sweep(args) -> int:
     if not table.empty:
         print((args.out / "sweep_stats.md").read_text(encoding="utf-8"), end="")
     print(f"results in {args.out}")
+    return 0
+
+
+def _cmd_study(args) -> int:
+    from .experiment.study import load_study, run_study
+    from .experiment.sweep import parse_grid, parse_ints
+
+    study = load_study(args.study, seeds=parse_ints(args.seeds, "--seeds") if args.seeds is not None else None,
+                       duration_s=args.duration, grid=parse_grid(args.grid), overrides=args.set)
+    out = args.out if args.out is not None else Path("runs") / f"study_{study.name}"
+    table_md = run_study(study, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    print(table_md, end="")
+    print(f"results in {out}")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .report.html import write_report
+
+    print(f"wrote {write_report(args.folder, args.out)}")
     return 0
 
 
@@ -189,7 +226,8 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"run": _cmd_run, "sweep": _cmd_sweep, "show": _cmd_show, "network": _cmd_network}
+    handlers = {"run": _cmd_run, "sweep": _cmd_sweep, "study": _cmd_study, "report": _cmd_report, "show": _cmd_show,
+                "network": _cmd_network}
     try:
         with sigterm_raises(), warnings.catch_warnings():  # SIGTERM stops a run like Ctrl-C, exit 143
             warnings.showwarning = _one_line_warning

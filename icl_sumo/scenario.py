@@ -115,10 +115,13 @@ class TrafficConfig:
 class StationaryConfig:
     """Vehicles standing still (the paper's stationary studies); see traffic/stationary.py."""
 
-    layout: str = param("off", choices=("off", "random", "junction"),
-                        doc="off: moving demand; random: N vehicles at random lanes; junction: one per approach")
-    n_vehicles: int = param(24, lo=1, hi=10000, doc="layout random: how many vehicles stand")
-    min_spacing_m: float = param(50.0, lo=0.0, hi=10000.0, doc="layout random: least distance between two")
+    layout: str = param("off", choices=("off", "random", "signals", "junction"),
+                        doc="off: moving demand; random: N vehicles at random lanes; signals: N waiting at traffic "
+                            "lights; junction: one per approach")
+    n_vehicles: int = param(24, lo=1, hi=10000, doc="layouts random, signals: how many vehicles stand")
+    min_spacing_m: float = param(50.0, lo=0.0, hi=10000.0, doc="layouts random, signals: least distance between two")
+    queue_length_m: float = param(60.0, lo=0.0, hi=1000.0,
+                                  doc="layout signals: vehicles stand within this distance of the stop line")
     junction_lonlat: tuple[float, ...] = param((-83.7199, 42.2981), lo=-180.0, hi=180.0,
                                                doc="layout junction: lon, lat near the crossroad")
     approach_distance_m: float = param(20.0, lo=0.0, hi=1000.0, doc="layout junction: distance before the stop line")

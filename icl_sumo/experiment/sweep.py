@@ -139,10 +139,24 @@ def parse_floats(text: str, what: str) -> list[float]:
 
 
 def parse_ints(text: str, what: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ConfigError(f"{what} {text!r} is not a comma-separated list of whole numbers, e.g. 1,2,3") from None
+    """``"1,2,5-8"`` -> ``[1, 2, 5, 6, 7, 8]`` (ranges inclusive); ConfigError naming a bad item."""
+    out: list[int] = []
+    for item in (v.strip() for v in text.split(",")):
+        if not item:
+            continue
+        lo, dash, hi = item.partition("-")
+        try:
+            if dash and lo.strip():
+                a, b = int(lo), int(hi)
+                if b < a:
+                    raise ConfigError(f"{what} {text!r}: the range {item} runs backwards; write it low-high, e.g. 1-10")
+                out.extend(range(a, b + 1))
+            else:
+                out.append(int(item))
+        except ValueError:
+            raise ConfigError(f"{what} {text!r} is not a comma-separated list of whole numbers or ranges, "
+                              f"e.g. 1,2,3 or 1-10") from None
+    return out
 
 
 def _point_overrides(overrides: Sequence[str], point: SweepPoint) -> list[str]:
@@ -249,9 +263,12 @@ def sweep(
     scheduler: str | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    allow_no_grid: bool = False,
+    desc: str = "sweep",
 ) -> pd.DataFrame:
     """Run the grid (the product of ``penetrations`` and every ``grid`` setting's values,
-    times ``seeds``); returns (and writes) the sweep summary."""
+    times ``seeds``); returns (and writes) the sweep summary. ``allow_no_grid``: no
+    settings at all is one cell, the scenario as it is, over the seeds (a study's arm)."""
     penetrations = list(penetrations or [])
     grid = {k: list(v) for k, v in (grid or {}).items()}
     if PENETRATION_KEY in grid and penetrations:
@@ -261,18 +278,12 @@ def sweep(
     if bad:
         raise ConfigError(f"--penetration {bad[0]} is out of range: expected rates in [0, 1]")
     axes = ([(PENETRATION_KEY, [float(p) for p in penetrations])] if penetrations else []) + list(grid.items())
-    if not axes or not seeds:
+    if (not axes and not allow_no_grid) or not seeds:
         raise ConfigError("a sweep needs at least one penetration rate or --grid setting, and one seed")
     if int(workers) < 1:
         raise ConfigError(f"--workers {workers} is not allowed: expected 1 or more (1 runs the grid in this process)")
     overrides = tuple(overrides)
-    cells = [tuple(zip([k for k, _ in axes], combo)) for combo in itertools.product(*(v for _, v in axes))]
-    points = [SweepPoint(cell, int(s)) for cell in cells for s in seeds]
-    names = [pt.name for pt in points]
-    dup = next((n for n in names if names.count(n) > 1), None)
-    if dup is not None:
-        raise ConfigError(f"the grid lists {dup} twice (a repeated value or seed, or two values that name the same "
-                          f"folder); give each once")
+    points = grid_points(axes, seeds)
     # validate every grid point before anything is written or started (a bad seed fails here)
     wanted = {pt.name: resolved_settings(load_scenario(scenario_path, _point_overrides(overrides, pt)))
               for pt in points}
@@ -309,7 +320,7 @@ def sweep(
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo), unit="run", desc="sweep", disable=not progress)
+    bar = tqdm(total=len(todo), unit="run", desc=desc, disable=not progress)
     failures: list[str] = []
     try:
         if todo and (scheduler or workers > 1):
@@ -338,12 +349,26 @@ def sweep(
 
             if paired is not None:
                 plot_sweep(table, out_dir / "sweep_rmse.png", paired)
-            plot_grid(ci, keys, out_dir / "sweep_ci.png")
+            if keys:  # a single cell (a study's arm) has no axis to draw against
+                plot_grid(ci, keys, out_dir / "sweep_ci.png")
     except OSError as exc:
         raise write_error(out_dir, exc) from exc
     if failures:
         raise IclError(f"{len(failures)} run(s) of the sweep failed, first: {failures[0]} (re-run the sweep to retry them)")
     return table
+
+
+def grid_points(axes: Sequence[tuple[str, Sequence[Any]]], seeds: Sequence[int]) -> list[SweepPoint]:
+    """The runs of a grid: the product of the ``(key, values)`` axes (no axes: one cell,
+    the scenario as it is) times ``seeds``; ConfigError when two runs would share a folder."""
+    cells = [tuple(zip([k for k, _ in axes], combo)) for combo in itertools.product(*(v for _, v in axes))]
+    points = [SweepPoint(cell, int(s)) for cell in cells for s in seeds]
+    names = [pt.name for pt in points]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup is not None:
+        raise ConfigError(f"the grid lists {dup} twice (a repeated value or seed, or two values that name the same "
+                          f"folder); give each once")
+    return points
 
 
 def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, failures) -> None:
@@ -408,8 +433,9 @@ def _column(key: str) -> str:
 SEED_STATISTICS = ("rmse_m", "p95_m", "mean_m", "reduction_pct")
 
 
-def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95) -> pd.DataFrame:
-    """Per grid cell, mechanism and statistic (:data:`SEED_STATISTICS`): the mean over
+def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95,
+                   statistics: Sequence[str] = SEED_STATISTICS) -> pd.DataFrame:
+    """Per grid cell, mechanism and statistic (``statistics``, by default :data:`SEED_STATISTICS`): the mean over
     seeds and its ``level`` confidence interval, a Student-t interval over the seeds'
     values (``mean +- t_{n-1} sd / sqrt(n)``: the seeds are independent replications; with
     one seed the interval is empty, NaN). One row per cell x mechanism x statistic, the
@@ -424,7 +450,7 @@ def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95
     rows = []
     for key, g in table.groupby([*cols, "mechanism"], sort=False, dropna=False):
         cell, mech = key[:-1], key[-1]
-        for stat in SEED_STATISTICS:
+        for stat in statistics:
             if stat not in g:
                 continue
             v = pd.to_numeric(g[stat], errors="coerce").dropna().to_numpy(float)
@@ -438,13 +464,14 @@ def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95
     return pd.DataFrame(rows, columns=out_cols)
 
 
-def stats_markdown(ci: pd.DataFrame, keys: Sequence[str]) -> str:
-    """The interval table as Markdown: one row per cell and mechanism, ``mean [low, high]``
-    per statistic."""
+def stats_markdown(ci: pd.DataFrame, keys: Sequence[str], statistics: Sequence[str] = SEED_STATISTICS,
+                   labels: Mapping[str, str] | None = None) -> str:
+    """The interval table as Markdown: one row per cell and mechanism (shown by its
+    ``labels`` entry when it has one), ``mean [low, high]`` per statistic."""
     cols = [_column(k) for k in keys]
     if ci.empty:
         return "(no complete runs)\n"
-    stats_ = [s for s in SEED_STATISTICS if s in set(ci["statistic"])]
+    stats_ = [s for s in statistics if s in set(ci["statistic"])]
     head = [*cols, "mechanism", *stats_, "seeds (fewest)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, g in ci.groupby([*cols, "mechanism"], sort=False, dropna=False):
@@ -452,10 +479,16 @@ def stats_markdown(ci: pd.DataFrame, keys: Sequence[str]) -> str:
         by = g.set_index("statistic")
         cells = []
         for stat in stats_:
+            if stat not in by.index:  # a statistic of other rows (the channel's, a host's)
+                cells.append("")
+                continue
             r = by.loc[stat]
             cells.append(f"{r['mean']:.2f}" if not np.isfinite(r["ci_low"]) else
                          f"{r['mean']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
-        lines.append("| " + " | ".join([*(str(k) for k in key), *cells, str(int(by["n_seeds"].min()))]) + " |")
+        shown = [("" if isinstance(k, float) and np.isnan(k) else str(k)) for k in key]
+        if labels:
+            shown[-1] = labels.get(shown[-1], shown[-1])
+        lines.append("| " + " | ".join([*shown, *cells, str(int(by["n_seeds"].min()))]) + " |")
     return "\n".join(lines) + "\n\nMean over seeds [95 % t-interval over seeds].\n"
 
 

@@ -327,27 +327,30 @@ def plot_error_map(table: pd.DataFrame, lanes, out, mechanisms, *, margin_m: flo
     vmax = max(float(np.nanmax(s.to_numpy(float))) for s in means.values()) if len(pts) else 1.0
     vmax = vmax if np.isfinite(vmax) and vmax > 0 else 1.0
     x0, x1, y0, y1 = _extent(pts["x_m"].to_numpy(float), pts["y_m"].to_numpy(float), margin_m)
-    fig, axes = plt.subplots(1, len(mechanisms), figsize=(5.6 * len(mechanisms) + 0.8, 5.6), dpi=110, squeeze=False)
+    fig, axes = plt.subplots(1, len(mechanisms), figsize=(5.2 * len(mechanisms) + 1.2, 5.4), dpi=110, squeeze=False,
+                             layout="constrained")
+    end_size = float(np.clip(1500.0 / max(len(last), 1), 10.0, 46.0))  # smaller ends when many vehicles
     dots = None
-    for ax, mech in zip(axes.ravel(), mechanisms):
+    for i, (ax, mech) in enumerate(zip(axes.ravel(), mechanisms)):
         if lanes:
             ax.add_collection(LineCollection(lanes, linewidths=0.7, colors="0.78", zorder=1))
         colour = pts["vehicle_id"].map(means[mech]).to_numpy(float)
         order = np.argsort(colour, kind="stable")  # the largest errors drawn last, on top
         dots = ax.scatter(pts["x_m"].to_numpy(float)[order], pts["y_m"].to_numpy(float)[order], c=colour[order],
-                          s=10, cmap="viridis", vmin=0.0, vmax=vmax, linewidths=0, zorder=2)
-        ax.scatter(last["x_m"], last["y_m"], c=last["vehicle_id"].map(means[mech]).to_numpy(float), s=46,
+                          s=min(10.0, end_size / 2), cmap="viridis", vmin=0.0, vmax=vmax, linewidths=0, zorder=2)
+        ax.scatter(last["x_m"], last["y_m"], c=last["vehicle_id"].map(means[mech]).to_numpy(float), s=end_size,
                    cmap="viridis", vmin=0.0, vmax=vmax, edgecolors="k", linewidths=0.6, zorder=3)
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        if i == 0:
+            ax.set_ylabel("y (m)")
         overall = float(np.nanmean(means[mech].to_numpy(float))) if len(means[mech]) else float("nan")
         ax.set_title(f"{mech}: vehicles' mean error (mean {overall:.2f} m)", fontsize=10)
         ax.grid(alpha=0.2)
     if dots is not None:
-        fig.colorbar(dots, ax=axes.ravel().tolist(), shrink=0.85, label="vehicle's mean horizontal error [m]")
+        fig.colorbar(dots, ax=axes.ravel().tolist(), shrink=0.9, label="vehicle's mean horizontal error [m]")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.text(0.99, 0.005, ATTRIBUTION, ha="right", va="bottom", fontsize=6, color="0.4")
@@ -409,23 +412,27 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
         else:
             xs = pd.to_numeric(d[x_col], errors="coerce")
             lo_x, hi_x = (float(xs.min()), float(xs.max())) if xs.notna().any() else (0.0, 1.0)
-            for (arm, mech), m in d.groupby(["arm", "mechanism"], sort=False):
-                name = labels.get(mech, mech) + (f" ({arm})" if multi_arm else "")
+            arms_of = d.groupby("mechanism")["arm"].nunique()
+            for j, ((arm, mech), m) in enumerate(d.groupby(["arm", "mechanism"], sort=False)):
+                name = labels.get(mech, mech) + (f" ({arm})" if multi_arm and arms_of[mech] > 1 else "")
+                colour = f"C{j % 10}"
                 mx = pd.to_numeric(m[x_col], errors="coerce")
                 if mx.notna().any():
                     m = m.assign(_x=mx).sort_values("_x")
                     y = m["mean"].to_numpy(float)
                     err = np.vstack([y - m["ci_low"].to_numpy(float), m["ci_high"].to_numpy(float) - y])
                     ax.errorbar(m["_x"].to_numpy(float), y, yerr=np.nan_to_num(err), marker="o", capsize=3,
-                                label=name)
-                else:
+                                label=name, color=colour)
+                else:  # an arm without the x setting: its value across the axis, its interval as a band
                     for _, r in m.iterrows():
-                        line = ax.axhline(r["mean"], ls="--", lw=1.2, label=name)
+                        ax.axhline(r["mean"], ls="--", lw=1.2, label=name, color=colour)
                         if np.isfinite(r["ci_low"]):
-                            ax.axhspan(r["ci_low"], r["ci_high"], color=line.get_color(), alpha=0.15)
+                            ax.axhspan(r["ci_low"], r["ci_high"], color=colour, alpha=0.12)
             ax.set_xlim(lo_x - 0.05 * (hi_x - lo_x or 1), hi_x + 0.05 * (hi_x - lo_x or 1))
             ax.set_xlabel(x_col)
         ax.set_ylabel(stat.replace("_m", " [m]").replace("_pct", " [%]"))
+        if (d["mean"] >= 0).all():  # a size (an error, a count, a share): no room below zero
+            ax.set_ylim(bottom=0)
         ax.set_title(stat, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

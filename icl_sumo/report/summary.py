@@ -126,3 +126,21 @@ def format_overall(summary: pd.DataFrame) -> str:
             line += f"{r['spread_m']:10.2f}"
         lines.append(line)
     return "\n".join(lines)
+
+
+def neighbours_within(table: pd.DataFrame, host: str, ranges_m) -> list[float]:
+    """Mean over the epochs where ``host`` is present of the number of other vehicles within
+    each of ``ranges_m`` of it. ``table``: rows of ``t_s, vehicle_id, x_m, y_m`` (true
+    positions); NaN for a host never seen."""
+    h = table[table["vehicle_id"] == host][["t_s", "x_m", "y_m"]]
+    if h.empty:
+        return [float("nan")] * len(ranges_m)
+    j = table[table["vehicle_id"] != host].merge(h, on="t_s", suffixes=("", "_host"))
+    d = np.hypot(j["x_m"] - j["x_m_host"], j["y_m"] - j["y_m_host"]).to_numpy()
+    t = j["t_s"].to_numpy()
+    epochs = h["t_s"].to_numpy()
+    out = []
+    for r in ranges_m:
+        counts = pd.Series(d <= float(r)).groupby(t).sum().reindex(epochs, fill_value=0)
+        out.append(float(counts.mean()))
+    return out

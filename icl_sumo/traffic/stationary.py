@@ -6,6 +6,10 @@ the same simulator, loop and outputs as moving traffic:
 
 - ``random``: N vehicles on seeded random drivable lanes across the network, at least
   ``min_spacing_m`` apart;
+- ``signals``: N vehicles waiting at traffic lights, where cars really stand: each on a
+  seeded random lane of an approach to a signalised junction, within ``queue_length_m``
+  of its stop line, at least ``min_spacing_m`` apart (the Safety Pilot trip summaries in
+  the shared data have no positions, so trip start points could not be used);
 - ``junction``: one vehicle on each approach (incoming edge) of the junction nearest to
   ``junction_lonlat``, ``approach_distance_m`` before the stop line (the paper's
   four-vehicle crossroad); that junction must lie within ``MAX_JUNCTION_DISTANCE_M`` of
@@ -43,10 +47,21 @@ def _eligible_lanes(net, vclass: str = "passenger"):
     return lanes
 
 
-def _random_places(net, n: int, min_spacing_m: float, rng: np.random.Generator):
+def _signal_lanes(net, vclass: str = "passenger"):
+    """Drivable lanes (longer than 20 m) of the edges that end at a traffic light."""
+    return [lane for lane in _eligible_lanes(net, vclass) if "traffic_light" in lane.getEdge().getToNode().getType()]
+
+
+def _random_places(net, n: int, min_spacing_m: float, rng: np.random.Generator, queue_length_m: float | None = None):
+    """``n`` seeded (lane, position) places ``min_spacing_m`` apart: anywhere on drivable
+    lanes, or (``queue_length_m`` given) within that distance of the stop line of an
+    approach to a traffic light."""
     from sumolib.geomhelper import positionAtShapeOffset
 
-    lanes = _eligible_lanes(net)
+    lanes = _eligible_lanes(net) if queue_length_m is None else _signal_lanes(net)
+    if not lanes and queue_length_m is not None:
+        raise ConfigError("stationary.layout = 'signals': the network has no traffic light with a drivable approach "
+                          "longer than 20 m; choose stationary.layout = 'random'")
     if not lanes:
         raise ConfigError("stationary: the network has no drivable lanes longer than 20 m")
     chosen, points = [], []
@@ -54,7 +69,9 @@ def _random_places(net, n: int, min_spacing_m: float, rng: np.random.Generator):
         if len(chosen) == n:
             break
         lane = lanes[int(rng.integers(len(lanes)))]
-        pos = float(rng.uniform(5.0, lane.getLength() - 5.0))
+        length = lane.getLength()
+        lo = 5.0 if queue_length_m is None else max(5.0, length - 2.0 - queue_length_m)
+        pos = float(rng.uniform(lo, length - (5.0 if queue_length_m is None else 2.0)))
         xy = np.asarray(positionAtShapeOffset(lane.getShape(), pos))
         if points and np.min(np.linalg.norm(np.asarray(points) - xy, axis=1)) < min_spacing_m:
             continue
@@ -142,6 +159,9 @@ def ensure_stationary_routes(net_path: Path, cfg, seed: int, *, stand_s: float, 
         net = sumolib.net.readNet(str(net_path))
         if cfg.layout == "junction":
             _node, places = _junction_places(net, tuple(cfg.junction_lonlat), cfg.approach_distance_m)
+        elif cfg.layout == "signals":
+            places = _random_places(net, cfg.n_vehicles, cfg.min_spacing_m, np.random.default_rng(seed),
+                                    queue_length_m=cfg.queue_length_m)
         else:
             places = _random_places(net, cfg.n_vehicles, cfg.min_spacing_m, np.random.default_rng(seed))
         (tmp / "stationary.rou.xml").write_text(stationary_routes_xml(places, stand_s), encoding="utf-8")

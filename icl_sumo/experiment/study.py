@@ -1,0 +1,367 @@
+"""Named studies: a small TOML file under ``studies/`` that names a scenario, the grids it
+runs, the seeds, the statistics (its metric) and the table it produces.
+
+A study is one or more *arms*; each arm is a sweep (:func:`icl_sumo.experiment.sweep.sweep`)
+of the study's scenario with the arm's own overrides and grid (an arm without a grid is
+one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every arm into
+``<out>/<arm>/`` (resumable, in parallel on dask as sweeps are) and writes:
+
+- ``study_runs.csv``: one row per run and mechanism, the arm and its settings, the seed,
+  and every statistic (the overall summary row, the host vehicle's row as ``host_*``, and
+  the channel's figures as mechanism ``channel``);
+- ``study_table.csv``: per cell, mechanism and statistic the mean over seeds and its 95 %
+  t-interval over seeds (tidy, one row each, :func:`icl_sumo.experiment.sweep.seed_intervals`);
+- ``study_table.md``: the same as a Markdown table (mechanisms by their labels);
+- ``study.png``: each statistic against the study's x setting, with the intervals as bars;
+- ``study.json``: what was run (the study file's text, its arms, seeds, overrides).
+
+The file::
+
+    [study]
+    name = "ring4"
+    description = "..."
+    scenario = "../scenarios/crossroad4"   # relative to the study file
+    seeds = [1, 2, 3, 4, 5]                 # or "1-10"
+    duration_s = 120.0                      # optional: sumo.duration_s of every run
+    set = ["dsrc.topology=ring"]            # overrides for every run
+    metrics = ["spread_m", "common_rmse_m", "rmse_m"]
+    host = "st000"                          # optional: the host vehicle's statistics
+    x = "icl.alpha"                         # optional: the figure's x axis
+
+    [table]                                 # optional
+    mechanisms = ["icl:constant", "icl:varmin"]
+    labels = { "icl:varmin" = "decentralized, optimised" }
+
+    [[arms]]
+    name = "constant"
+    set = ['estimation.mechanisms=["raw", "icl:constant"]']
+    grid = { "icl.alpha" = [0.1, 0.5, 0.9] }
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ConfigError, IclError
+from ..report.summary import neighbours_within
+from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
+from .sweep import SweepPoint, _column, _is_complete, _point_overrides, grid_points, parse_ints, seed_intervals, \
+    stats_markdown, sweep
+
+#: Marks a study folder.
+STUDY_MARKER = "study.json"
+
+#: The statistics a study may name: a summary row's (the overall row of each mechanism),
+#: the host vehicle's (``host_`` + a summary statistic) and the channel's (per run).
+SUMMARY_STATISTICS = ("rmse_m", "mean_m", "p95_m", "reduction_pct", "coverage95", "nees_median", "spread_m",
+                      "common_rmse_m")
+HOST_STATISTICS = tuple(f"host_{s}" for s in ("rmse_m", "mean_m", "p95_m", "reduction_pct"))
+CHANNEL_STATISTICS = ("loss_share", "host_within_er", "host_within_mr", "connected_mean")
+STATISTICS = SUMMARY_STATISTICS + HOST_STATISTICS + CHANNEL_STATISTICS
+_CHANNEL = "channel"
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One sweep of a study: its name (its folder), overrides and grid ``{key: values}``."""
+
+    name: str
+    overrides: tuple[str, ...] = ()
+    grid: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Study:
+    """A named study, read from its TOML file by :func:`load_study`."""
+
+    name: str
+    description: str
+    path: Path
+    text: str
+    scenario: Path
+    seeds: tuple[int, ...]
+    overrides: tuple[str, ...]
+    arms: tuple[Arm, ...]
+    metrics: tuple[str, ...]
+    host: str | None = None
+    x: str | None = None
+    mechanisms: tuple[str, ...] | None = None
+    labels: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def keys(self) -> list[str]:
+        """The grid settings of all arms, in order of first appearance."""
+        keys: list[str] = []
+        for arm in self.arms:
+            keys += [k for k in arm.grid if k not in keys]
+        return keys
+
+
+def resolve_study_path(path: str | Path) -> Path:
+    """``studies/ring4``, ``studies/ring4.toml`` or a folder holding ``study.toml``."""
+    p = Path(path)
+    for cand in (p, p.with_name(p.name + ".toml"), p / "study.toml"):
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"study {path}: no such study file (tried {p}, {p.name}.toml and {p}/study.toml); "
+                      f"give a file under studies/, e.g. studies/ring4")
+
+
+def _strings(value: Any, what: str) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{what} must be a list of strings, e.g. [\"dsrc.loss=false\"]")
+    return tuple(value)
+
+
+def _seeds(value: Any, what: str) -> tuple[int, ...]:
+    if isinstance(value, str):
+        seeds = parse_ints(value, what)
+    elif isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        seeds = list(value)
+    else:
+        raise ConfigError(f"{what} must be a list of whole numbers or a text like \"1-10\"")
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{what} lists no seed or a seed twice; give each once")
+    return tuple(int(s) for s in seeds)
+
+
+def _arms(raw: Any, where: str) -> tuple[Arm, ...]:
+    if not isinstance(raw, list) or not raw or not all(isinstance(a, dict) for a in raw):
+        raise ConfigError(f"{where}: a study needs at least one [[arms]] table (name, set, grid)")
+    arms = []
+    for k, a in enumerate(raw):
+        unknown = set(a) - {"name", "set", "grid"}
+        if unknown:
+            raise ConfigError(f"{where}: [[arms]] #{k + 1} has unknown key(s) {sorted(unknown)}; "
+                              f"an arm has name, set and grid")
+        name = a.get("name")
+        if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_-" for c in name):
+            raise ConfigError(f"{where}: [[arms]] #{k + 1} needs a name of letters, digits, '_' or '-' (its folder)")
+        grid = a.get("grid", {})
+        if not isinstance(grid, dict) or any(not isinstance(v, list) or not v for v in grid.values()):
+            raise ConfigError(f"{where}: arm {name}: grid must map settings to lists of values, "
+                              f"e.g. grid = {{ \"icl.alpha\" = [0.1, 0.5] }}")
+        if "seed" in grid:
+            raise ConfigError(f"{where}: arm {name}: the seeds are the study's seeds, not a grid setting")
+        arms.append(Arm(name, _strings(a.get("set", []), f"{where}: arm {name}: set"),
+                        {str(key): tuple(v) for key, v in grid.items()}))
+    names = [a.name for a in arms]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{where}: two arms are named alike ({names}); give each its own name")
+    return tuple(arms)
+
+
+def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration_s: float | None = None,
+               grid: Mapping[str, Sequence[Any]] | None = None, overrides: Sequence[str] = ()) -> Study:
+    """Read and check a study file; ``seeds``, ``duration_s``, ``grid`` (new values for
+    one of the study's grid settings) and ``overrides`` replace or extend the file's.
+    Every run's scenario is checked here, before anything runs."""
+    from ..scenario import load_scenario
+
+    file = resolve_study_path(path)
+    text = file.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: not valid TOML ({exc}); fix the file") from None
+    unknown = set(data) - {"study", "table", "arms"}
+    if unknown:
+        raise ConfigError(f"{file}: unknown table(s) {sorted(unknown)}; a study has [study], [table] and [[arms]]")
+    s = data.get("study")
+    if not isinstance(s, dict):
+        raise ConfigError(f"{file}: no [study] table; a study names at least name, scenario, seeds and metrics")
+    known = {"name", "description", "scenario", "seeds", "duration_s", "set", "metrics", "host", "x"}
+    if set(s) - known:
+        raise ConfigError(f"{file}: [study] has unknown key(s) {sorted(set(s) - known)}; known: {sorted(known)}")
+    for key in ("name", "scenario", "seeds", "metrics"):
+        if key not in s:
+            raise ConfigError(f"{file}: [study] needs {key}")
+    metrics = _strings(s["metrics"], f"{file}: [study] metrics")
+    bad = [m for m in metrics if m not in STATISTICS]
+    if bad or not metrics:
+        raise ConfigError(f"{file}: metric {bad[0] if bad else '(none)'} is not one a study computes; "
+                          f"choose from {', '.join(STATISTICS)}")
+    host = s.get("host")
+    if any(m.startswith("host_") for m in metrics) and not host:
+        raise ConfigError(f"{file}: the host_* metrics need [study] host = \"<vehicle id>\"")
+    arms = list(_arms(data.get("arms"), str(file)))
+    for key, values in (grid or {}).items():
+        hit = [k for k, a in enumerate(arms) if key in a.grid]
+        if not hit:
+            raise ConfigError(f"--grid {key}: the study has no grid setting {key} (its settings: "
+                              f"{', '.join(sorted({k for a in arms for k in a.grid})) or 'none'})")
+        for k in hit:
+            arms[k] = Arm(arms[k].name, arms[k].overrides, {**arms[k].grid, key: tuple(values)})
+    sets = list(_strings(s.get("set", []), f"{file}: [study] set"))
+    duration = duration_s if duration_s is not None else s.get("duration_s")
+    if duration is not None:
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
+            raise ConfigError(f"duration {duration!r} is not allowed: expected seconds > 0")
+        sets.append(f"sumo.duration_s={float(duration)!r}")
+    table = data.get("table", {})
+    if not isinstance(table, dict) or set(table) - {"mechanisms", "labels"}:
+        raise ConfigError(f"{file}: [table] takes mechanisms (a list) and labels (a table)")
+    labels = table.get("labels", {})
+    if not isinstance(labels, dict) or not all(isinstance(v, str) for v in labels.values()):
+        raise ConfigError(f"{file}: [table] labels must map mechanisms to names, e.g. {{ \"icl:varmin\" = \"optimised\" }}")
+    study = Study(
+        name=str(s["name"]), description=str(s.get("description", "")), path=file, text=text,
+        scenario=(file.parent / str(s["scenario"])).resolve(),
+        seeds=tuple(seeds) if seeds is not None else _seeds(s["seeds"], f"{file}: [study] seeds"),
+        overrides=tuple(sets) + tuple(overrides), arms=tuple(arms), metrics=metrics,
+        host=str(host) if host else None, x=str(s["x"]) if s.get("x") else None,
+        mechanisms=_strings(table["mechanisms"], f"{file}: [table] mechanisms") if "mechanisms" in table else None,
+        labels=dict(labels),
+    )
+    if study.x is not None and study.x not in study.keys:
+        raise ConfigError(f"{file}: [study] x = {study.x!r} is none of the arms' grid settings ({study.keys})")
+    for arm in study.arms:  # every run's settings, before anything runs (a bad one fails here)
+        for pt in grid_points(list(arm.grid.items()), study.seeds):
+            load_scenario(study.scenario, _run_overrides(study, arm, pt))
+    return study
+
+
+def _run_overrides(study: Study, arm: Arm, pt: SweepPoint) -> list[str]:
+    return _point_overrides((*study.overrides, *arm.overrides), pt)
+
+
+def check_study_dir(out: Path, study: Study) -> None:
+    """IclError unless ``out`` is new, empty, or a folder this study wrote."""
+    marker = out / STUDY_MARKER
+    if marker.exists():
+        try:
+            found = json.loads(marker.read_text(encoding="utf-8")).get("name")
+        except (OSError, ValueError):
+            found = None
+        if found != study.name:
+            raise IclError(f"--out {out} holds study {found!r}, not {study.name!r}; choose another --out")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise IclError(f"--out {out} exists and is not a study folder (no {STUDY_MARKER}); give a new folder")
+
+
+def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | None = None,
+              progress: bool = True) -> str:
+    """Run every arm of ``study`` into ``out`` and write its tables and figure; returns
+    the Markdown table. Re-running resumes (complete runs with the same settings are kept)."""
+    out = Path(out)
+    check_study_dir(out, study)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / STUDY_MARKER, {
+            "name": study.name, "description": study.description, "study_file": str(study.path),
+            "scenario": str(study.scenario), "seeds": list(study.seeds), "overrides": list(study.overrides),
+            "arms": [{"name": a.name, "overrides": list(a.overrides), "grid": {k: list(v) for k, v in a.grid.items()}}
+                     for a in study.arms],
+            "metrics": list(study.metrics), "host": study.host, "study_text": study.text,
+        })
+    except OSError as exc:
+        raise write_error(out, exc) from exc
+    failed: list[str] = []
+    for arm in study.arms:
+        try:
+            sweep(study.scenario, [], study.seeds, out / arm.name, grid=dict(arm.grid),
+                  overrides=(*study.overrides, *arm.overrides), workers=workers, scheduler=scheduler,
+                  progress=progress, log=lambda _m: None, allow_no_grid=True, desc=f"{study.name}:{arm.name}")
+        except IclError as exc:
+            if "run(s) of the sweep failed" not in str(exc):
+                raise
+            failed.append(f"arm {arm.name}: {exc}")
+    runs = collect_study(study, out)
+    keys = ["arm", *study.keys]
+    ci = seed_intervals(runs, keys, statistics=study.metrics)
+    ci = ci[ci["n_seeds"] > 0]  # a statistic of other rows (the channel's, or a mechanism's)
+    if study.mechanisms is not None:
+        ci = ci[ci["mechanism"].isin([*study.mechanisms, _CHANNEL])]
+    table_md = study_markdown(study, ci)
+    try:
+        atomic_write_csv(out / "study_runs.csv", runs)
+        atomic_write_csv(out / "study_table.csv", ci)
+        atomic_write_text(out / "study_table.md", table_md)
+        if not ci.empty:
+            from ..report.plots import plot_study
+
+            plot_study(ci, study.x, list(study.metrics), out / "study.png", labels=study.labels,
+                       title=f"{study.name}: mean over seeds, bars = 95 % t-interval over seeds")
+    except OSError as exc:
+        raise write_error(out, exc) from exc
+    if failed:
+        raise IclError(f"{len(failed)} arm(s) of the study had failed runs, first: {failed[0]}")
+    return table_md
+
+
+def _host_row(summary: pd.DataFrame, host: str) -> pd.DataFrame:
+    h = summary[summary["vehicle_id"] == host]
+    keep = [c for c in ("rmse_m", "mean_m", "p95_m", "reduction_pct") if c in h]
+    return h[["mechanism", *keep]].rename(columns={c: f"host_{c}" for c in keep})
+
+
+def channel_statistics(run_dir: Path, host: str | None) -> dict:
+    """Per run: the share of packets lost (attempted within MR but not delivered), the
+    mean number of connected vehicles, and (with a host) the mean number of other
+    connected vehicles within ER and within MR of the host (true positions, per epoch)."""
+    manifest = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
+    d = manifest.get("dsrc", {})
+    att, dlv = d.get("packets_attempted"), d.get("packets_delivered")
+    row = {"loss_share": round(1.0 - dlv / att, 4) if att else np.nan}
+    cfg = tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8")).get("dsrc", {})
+    table = pd.read_csv(run_dir / "vehicles.csv", usecols=["t_s", "vehicle_id", "x_m", "y_m"],
+                        dtype={"vehicle_id": str})
+    row["connected_mean"] = round(float(table.groupby("t_s").size().mean()), 2) if len(table) else np.nan
+    if host is not None:
+        near = neighbours_within(table, host, (cfg.get("effective_range_m", np.nan), cfg.get("max_range_m", np.nan)))
+        row["host_within_er"], row["host_within_mr"] = (round(v, 2) for v in near)
+    return row
+
+
+def collect_study(study: Study, out: Path) -> pd.DataFrame:
+    """``study_runs.csv``: per complete run and mechanism, the arm, its settings, the seed
+    and every statistic; the channel's figures as mechanism ``channel``."""
+    rows = []
+    keys = study.keys
+    for arm in study.arms:
+        for pt in grid_points(list(arm.grid.items()), study.seeds):
+            run_dir = out / arm.name / pt.name
+            if not _is_complete(run_dir):
+                continue
+            s = pd.read_csv(run_dir / "summary.csv", dtype={"vehicle_id": str})
+            t = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
+            if study.host is not None:
+                t = t.merge(_host_row(s, study.host), on="mechanism", how="left")
+            t = pd.concat([t, pd.DataFrame([{"mechanism": _CHANNEL, **channel_statistics(run_dir, study.host)}])],
+                          ignore_index=True)
+            cell = dict(pt.settings)
+            t.insert(0, "seed", pt.seed)
+            for k in reversed(keys):
+                v = cell.get(k, np.nan)
+                t.insert(0, _column(k), json.dumps(v) if isinstance(v, (list, dict)) else v)
+            t.insert(0, "arm", arm.name)
+            rows.append(t)
+    if not rows:
+        return pd.DataFrame(columns=["arm", *(_column(k) for k in keys), "seed", "mechanism", *study.metrics])
+    return pd.concat(rows, ignore_index=True)
+
+
+def study_markdown(study: Study, ci: pd.DataFrame) -> str:
+    """The study's table: one row per cell and mechanism (mechanisms by their labels), the
+    per-run channel figures in a second table; intervals as ``mean [low, high]``."""
+    keys = ["arm", *study.keys]
+    head = f"## {study.name}\n\n{study.description}\n\n" if study.description else f"## {study.name}\n\n"
+    if ci.empty:
+        return head + "(no complete runs)\n"
+    mech = [m for m in study.metrics if m not in CHANNEL_STATISTICS]
+    chan = [m for m in study.metrics if m in CHANNEL_STATISTICS]
+    parts = [head]
+    if mech:
+        parts.append(stats_markdown(ci[ci["mechanism"] != _CHANNEL], keys, statistics=mech, labels=study.labels))
+    if chan:
+        parts.append("\nPer run (the channel and the host's neighbourhood):\n\n")
+        parts.append(stats_markdown(ci[ci["mechanism"] == _CHANNEL], keys, statistics=chan))
+    return "".join(parts)
+
