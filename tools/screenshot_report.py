@@ -5,17 +5,15 @@ Usage:  python tools/screenshot_report.py REPORT.html --out shot.png [--width 12
         python tools/screenshot_report.py REPORT.html --out shot.png --full-page
 
 ``--height`` is the window height, so a large one captures more of the page;
-``--full-page`` sets it to the page's own height (estimated from its figures and tables,
-capped by ``--max-height``). Errors are one line on stderr with exit code 2.
+``--full-page`` captures a window of ``--max-height`` px and cuts the empty bottom off, so
+the image is as tall as the page (up to that cap). Errors are one line on stderr with
+exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import base64
-import re
 import shutil
-import struct
 import subprocess
 import sys
 import tempfile
@@ -33,26 +31,18 @@ def find_browser() -> str:
     raise SystemExit("error: chromium not found; install it with 'sudo apt-get install -y chromium' (Debian)")
 
 
-def estimate_height(report: Path, width: int) -> int:
-    """A rough height [px] of the page at ``width``: embedded figures at their scaled size,
-    table rows and text lines at fixed heights, plus a margin."""
-    text = report.read_text(encoding="utf-8", errors="replace")
-    content = min(width, 1200) - 40
-    height = 400
-    for data in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text):
-        w, h = _png_size(base64.b64decode(data[:64] + "=" * (-len(data[:64]) % 4)))
-        height += int(h * min(1.0, content / w)) + 60 if w else 400
-    height += 26 * len(re.findall(r"<tr>", text.split("<details>")[0]))  # rows folded away count little
-    height += 24 * text.count("<details>") + 40 * text.count("<h2>")
-    for pre in re.findall(r"<pre>(.*?)</pre>", text, flags=re.S):
-        height += 15 * (pre.count("\n") + 1) + 30
+def trim_bottom(png: Path, margin: int = 24) -> int:
+    """Cut the empty bottom of a screenshot (rows of the bottom row's colour), keeping
+    ``margin`` px; returns the new height."""
+    import numpy as np
+    from PIL import Image
+
+    with Image.open(png) as im:
+        rgb = np.asarray(im.convert("RGB"))
+    filled = np.flatnonzero((rgb != rgb[-1:, :1, :]).any(axis=(1, 2)))
+    height = min(len(rgb), int(filled[-1]) + 1 + margin) if len(filled) else len(rgb)
+    Image.fromarray(rgb[:height]).save(png)
     return height
-
-
-def _png_size(head: bytes) -> tuple[int, int]:
-    if head[:8] != b"\x89PNG\r\n\x1a\n" or len(head) < 24:
-        return 0, 0
-    return struct.unpack(">II", head[16:24])
 
 
 def screenshot(report: Path, out: Path, width: int, height: int, browser: str) -> Path:
@@ -74,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     p.add_argument("--width", type=int, default=1280, help="window width [px] (default 1280)")
     p.add_argument("--height", type=int, default=2000, help="window height [px] (default 2000)")
-    p.add_argument("--full-page", action="store_true", help="window as tall as the page (estimated)")
+    p.add_argument("--full-page", action="store_true", help="capture the whole page (up to --max-height)")
     p.add_argument("--max-height", type=int, default=16000, help="cap of --full-page [px] (default 16000)")
     args = p.parse_args(argv)
     try:
@@ -82,8 +72,9 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"error: {args.report} is not a file; give the report.html written by 'icl_sumo report'")
         if args.out.suffix.lower() != ".png" or not args.out.resolve().parent.is_dir():
             raise SystemExit(f"error: --out {args.out} must be a .png in an existing folder")
-        height = min(estimate_height(args.report, args.width), args.max_height) if args.full_page else args.height
+        height = args.max_height if args.full_page else args.height
         shot = screenshot(args.report, args.out, args.width, height, find_browser())
+        height = trim_bottom(shot) if args.full_page else height
     except SystemExit as exc:
         print(exc, file=sys.stderr)
         return 2

@@ -51,6 +51,11 @@ SWEEP_FIGURES = {
                       "at the lowest rate).",
 }
 
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+#: Figures at least this wide [px] (several panels) span the page instead of one grid column.
+WIDE_PX = 1100
+
 CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;max-width:1200px;margin:1.5em auto;
 padding:0 1.2em;color:#222;line-height:1.4}
@@ -288,13 +293,17 @@ def study_sections(folder: Path) -> list[str]:
     out = []
     if spec.get("description"):
         out.append(f"<p>{_e(str(spec['description']))}</p>")
-    out.append(_section("Study", _kv_table({k: _compact(v) for k, v in spec.items()})))
+    out.append(_section("Study", _kv_table(spec)))
     mds = sorted(folder.glob("*.md"))
     for md in mds:
         out.append(_section(f"Table ({md.name})", markdown_html(_read_text(md))))
     table = _read_csv(folder / "study_table.csv")
     if not mds and table is not None:
         out.append(_section("Table (study_table.csv)", _df_html(table)))
+    for csv in sorted(folder.glob("*.csv")):
+        table = _read_csv(csv)
+        if table is not None and not table.empty and (mds or csv.name != "study_table.csv"):
+            out.append(_details(f"{csv.name} ({len(table)} rows)", _df_html(table)))
     out.append(_section("Figures", _figures_html(folder, {}, default_caption=_study_caption)))
     arms = sorted(p for p in folder.iterdir() if (p / "sweep.json").is_file())
     listing = _df_html(pd.DataFrame([_arm_row(a) for a in arms])) if arms else "<p class=\"note\">no arms</p>"
@@ -370,7 +379,9 @@ def _df_html(table: pd.DataFrame) -> str:
 
 
 def _kv_table(items: dict) -> str:
-    rows = "".join(f"<tr><th>{_e(str(k))}</th><td>{_e(_fmt(v))}</td></tr>" for k, v in items.items())
+    """A two-column table of settings: a list of records as a nested table, text of several
+    lines in a ``<pre>``, anything else as one line."""
+    rows = "".join(f"<tr><th>{_e(str(k))}</th><td>{_kv_value(v)}</td></tr>" for k, v in items.items())
     return f"<table class=\"kv\"><tbody>{rows}</tbody></table>" if rows else "<p class=\"note\">none</p>"
 
 
@@ -385,10 +396,24 @@ def _figures_html(folder: Path, captions: dict, skip=frozenset(), default_captio
     return f"<div class=\"figs\">{''.join(items)}</div>" if items else "<p class=\"note\">no figures</p>"
 
 
+def _kv_value(value) -> str:
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        return _df_html(pd.DataFrame([{k: _compact(x) for k, x in v.items()} for v in value]))
+    if isinstance(value, str) and "\n" in value.strip():
+        return f"<pre>{_e(value)}</pre>"
+    return _e(_fmt(value))
+
+
+def _png_width(png: Path) -> int:
+    """Pixel width from the PNG header (0 when it is not a PNG)."""
+    head = Path(png).read_bytes()[:24]
+    return int.from_bytes(head[16:20], "big") if head[:8] == PNG_MAGIC else 0
+
+
 def _figure_html(png: Path, alt: str, caption: str, wide: bool = False) -> str:
     """A PNG embedded as a base64 data URI, with its alt text and caption."""
     data = base64.b64encode(Path(png).read_bytes()).decode("ascii")
-    cls = ' class="wide"' if wide else ""
+    cls = ' class="wide"' if wide or _png_width(png) >= WIDE_PX else ""
     return (f"<figure{cls}><img src=\"data:image/png;base64,{data}\" alt=\"{_e(alt)}\">"
             f"<figcaption>{_e(caption)} <span class=\"note\">Network: {_e(OSM_ATTRIBUTION)}.</span></figcaption></figure>")
 

@@ -10,7 +10,9 @@
 - ``dsrc_pdr.png``: the measured packet delivery ratio by distance (95 % intervals)
   against the configured curve;
 - ``consistency.png``: per mechanism over time, the share of vehicles whose truth lies
-  inside their 95 % ellipse (0.95 when the covariances are honest) and the median NEES.
+  inside their 95 % ellipse (0.95 when the covariances are honest) and the median NEES;
+- ``host_track.png``: a replayed host's recorded track and SUMO's positions of it over
+  the network's lanes (runs with a ``[host]``).
 
 Every figure built from an OSM-derived network carries the OSM attribution.
 """
@@ -206,16 +208,46 @@ def plot_pdr(dsrc: pd.DataFrame, png: Path, title: str = "") -> Path:
     return _save(plt, fig, png)
 
 
-def run_figures(run_dir: Path, frame=None) -> list[Path]:
+def plot_host_track(host: pd.DataFrame, net_path: Path, png: Path, margin_m: float = 150.0) -> Path:
+    """The replayed host (``host.csv``) over the network's lanes: its recorded track and
+    SUMO's positions of it after each move, cut to the track plus ``margin_m``."""
+    from ..network.info import draw_lanes
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=130)
+    draw_lanes(ax, net_path, linewidth=0.5, color="0.6")
+    ax.plot(host["recorded_x_m"], host["recorded_y_m"], "-", color="tab:blue", lw=1.6, label="recorded (Safety Pilot)")
+    ax.plot(host["sumo_x_m"], host["sumo_y_m"], ".", color="tab:red", ms=1.5, label="SUMO (after moveToXY)")
+    ax.plot(host["recorded_x_m"].iloc[:1], host["recorded_y_m"].iloc[:1], "o", color="tab:blue", label="start")
+    xs = np.r_[host["recorded_x_m"], host["sumo_x_m"]]
+    ys = np.r_[host["recorded_y_m"], host["sumo_y_m"]]
+    ax.set_xlim(xs.min() - margin_m, xs.max() + margin_m)
+    ax.set_ylim(ys.min() - margin_m, ys.max() + margin_m)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    d = host["distance_m"]
+    ax.set_title(f"host track: SUMO vs recorded, mean {d.mean():.1f} m, p95 {np.percentile(d, 95):.1f} m, "
+                 f"max {d.max():.1f} m", fontsize=9)
+    ax.legend(loc="best", fontsize=7)
+    return _save(plt, fig, png)
+
+
+def run_figures(run_dir: Path, frame=None, net_path: Path | None = None) -> list[Path]:
     """All figures of a run folder; returns the files written (none without error columns).
 
-    ``frame``: the network's GeoFrame, for east/north errors in the scatter.
+    ``frame``: the network's GeoFrame, for east/north errors in the scatter; ``net_path``:
+    the network, for ``host_track.png`` when the run has a ``host.csv``.
     """
     run_dir = Path(run_dir)
+    out = []
+    if net_path is not None and (run_dir / "host.csv").is_file():
+        host = pd.read_csv(run_dir / "host.csv")
+        if not host.empty:
+            out.append(plot_host_track(host, net_path, run_dir / "host_track.png"))
     table = _read(run_dir / "vehicles.csv")
     if table.empty or not _mechanisms(table.columns):
-        return []
-    out = [
+        return out
+    out += [
         plot_error_cdf(table, run_dir / "error_cdf.png"),
         plot_error_time(table, run_dir / "error_time.png"),
         plot_error_scatter(table, run_dir / "error_scatter.png", frame),
