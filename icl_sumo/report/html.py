@@ -185,7 +185,7 @@ def _overall_html(summary: pd.DataFrame | None) -> str:
 def _channel_html(folder: Path, manifest: dict) -> str:
     parts = []
     if isinstance(manifest.get("dsrc"), dict):
-        parts.append(f"<div>{_kv_table(_flatten(manifest['dsrc']))}</div>")
+        parts.append(f"<div>{_kv_table(pd.json_normalize(manifest['dsrc'], sep=': ').iloc[0].to_dict())}</div>")
     if (folder / "dsrc_pdr.png").is_file():
         parts.append(_figure_html(folder / "dsrc_pdr.png", "dsrc_pdr.png", RUN_FIGURES["dsrc_pdr.png"]))
     parts = [f"<div class=\"figs\">{''.join(parts)}</div>"] if parts else []
@@ -445,16 +445,6 @@ def _fmt(value) -> str:
 
 def _compact(value) -> str:
     return json.dumps(value, default=str) if isinstance(value, (dict, list)) else _fmt(value)
-
-
-def _flatten(data: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in data.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}: "))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _read_text(path: Path) -> str:
