@@ -132,10 +132,12 @@ def run_sections(folder: Path) -> list[str]:
     summary = _read_csv(folder / "summary.csv")
     out = [_status_html(manifest), _run_facts_html(manifest)]
     out.append(_section("Overall summary per mechanism", _overall_html(summary)))
-    map_note = make_error_map(folder, summary)
-    captions = {k: v for k, v in RUN_FIGURES.items() if k != "dsrc_pdr.png"}  # that one goes with the channel
+    png, map_note = make_error_map(folder, summary)
+    first = [_figure_html(png, "error_map.png", RUN_FIGURES["error_map.png"], wide=True)] if png else []
+    captions = {k: v for k, v in RUN_FIGURES.items() if k not in ("dsrc_pdr.png", "error_map.png")}
     note = f"<p class=\"note\">{_e(map_note)}</p>" if map_note else ""
-    out.append(_section("Figures", note + _figures_html(folder, captions, skip={"dsrc_pdr.png"})))
+    figures = _figures_html(folder, captions, skip={"dsrc_pdr.png", "error_map.png"}, first=first)
+    out.append(_section("Figures", note + figures))  # dsrc_pdr.png goes with the channel
     out.append(_section("DSRC channel", _channel_html(folder, manifest)))
     if (folder / "config.toml").is_file():
         out.append(_section("Resolved scenario (config.toml)", f"<pre class=\"cols\">{_e(_read_text(folder / 'config.toml'))}</pre>"))
@@ -201,26 +203,30 @@ def _seeds_versions_html(manifest: dict) -> str:
     return "<h3>Seeds</h3>" + _kv_table(seeds) + "<h3>Versions</h3>" + _kv_table(manifest.get("versions") or {})
 
 
-def make_error_map(folder: Path, summary: pd.DataFrame | None) -> str:
-    """Draw ``error_map.png`` into the run ``folder`` (atomically); returns "" or a one-line
-    note of why there is no map (the report goes on without it)."""
+def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | None, str]:
+    """Draw the error map of a run ``folder`` and save it there as ``error_map.png``
+    (atomically); returns the PNG (None without a map) and "" or a one-line note of what is
+    missing (the report goes on without it)."""
     from .plots import plot_error_map
 
     if summary is None or not (folder / "vehicles.csv").is_file():
-        return "No error map: the run has no summary.csv or vehicles.csv."
+        return None, "No error map: the run has no summary.csv or vehicles.csv."
     mechanisms = map_mechanisms(summary)
     cols = ["vehicle_id", "x_m", "y_m"] + [f"{m}_err_m" for m in mechanisms]
     try:
         table = pd.read_csv(folder / "vehicles.csv", usecols=cols, dtype={"vehicle_id": str})
     except (ValueError, OSError, pd.errors.ParserError) as exc:
-        return f"No error map: vehicles.csv cannot be read ({exc})."
+        return None, f"No error map: vehicles.csv cannot be read ({exc})."
     if table.empty:
-        return "No error map: vehicles.csv has no rows."
+        return None, "No error map: vehicles.csv has no rows."
     lanes, note = _network_lanes(folder)
     buf = io.BytesIO()
     plot_error_map(table, lanes, buf, mechanisms, title=f"{folder.resolve().name}: mean error by vehicle")
-    _atomic_write_bytes(folder / "error_map.png", buf.getvalue())
-    return note
+    try:
+        _atomic_write_bytes(folder / "error_map.png", buf.getvalue())
+    except OSError as exc:  # a read-only run folder: the map is still in the report
+        note = f"{note} (not saved as {folder / 'error_map.png'}: {exc.strerror or exc})".strip()
+    return buf.getvalue(), note
 
 
 def map_mechanisms(summary: pd.DataFrame) -> list[str]:
@@ -385,13 +391,13 @@ def _kv_table(items: dict) -> str:
     return f"<table class=\"kv\"><tbody>{rows}</tbody></table>" if rows else "<p class=\"note\">none</p>"
 
 
-def _figures_html(folder: Path, captions: dict, skip=frozenset(), default_caption=None) -> str:
+def _figures_html(folder: Path, captions: dict, skip=frozenset(), default_caption=None, first=()) -> str:
     """The folder's PNGs in a grid, those of ``captions`` first (with their captions), then
     any others (captioned by ``default_caption(path)`` or their name); the error map spans
-    the grid's width."""
+    the grid's width. ``first``: figures (HTML) put before them."""
     known = [folder / n for n in captions if (folder / n).is_file()]
     others = [p for p in sorted(folder.glob("*.png")) if p.name not in captions and p.name not in skip]
-    items = [_figure_html(p, p.name, captions[p.name], wide=p.name == "error_map.png") for p in known]
+    items = list(first) + [_figure_html(p, p.name, captions[p.name]) for p in known]
     items += [_figure_html(p, p.name, default_caption(p) if default_caption else p.name) for p in others]
     return f"<div class=\"figs\">{''.join(items)}</div>" if items else "<p class=\"note\">no figures</p>"
 
@@ -404,16 +410,16 @@ def _kv_value(value) -> str:
     return _e(_fmt(value))
 
 
-def _png_width(png: Path) -> int:
+def _png_width(data: bytes) -> int:
     """Pixel width from the PNG header (0 when it is not a PNG)."""
-    head = Path(png).read_bytes()[:24]
-    return int.from_bytes(head[16:20], "big") if head[:8] == PNG_MAGIC else 0
+    return int.from_bytes(data[16:20], "big") if data[:8] == PNG_MAGIC else 0
 
 
-def _figure_html(png: Path, alt: str, caption: str, wide: bool = False) -> str:
-    """A PNG embedded as a base64 data URI, with its alt text and caption."""
-    data = base64.b64encode(Path(png).read_bytes()).decode("ascii")
-    cls = ' class="wide"' if wide or _png_width(png) >= WIDE_PX else ""
+def _figure_html(png: Path | bytes, alt: str, caption: str, wide: bool = False) -> str:
+    """A PNG (a file or its bytes) embedded as a base64 data URI, with its alt text and caption."""
+    raw = png if isinstance(png, bytes) else Path(png).read_bytes()
+    data = base64.b64encode(raw).decode("ascii")
+    cls = ' class="wide"' if wide or _png_width(raw) >= WIDE_PX else ""
     return (f"<figure{cls}><img src=\"data:image/png;base64,{data}\" alt=\"{_e(alt)}\">"
             f"<figcaption>{_e(caption)} <span class=\"note\">Network: {_e(OSM_ATTRIBUTION)}.</span></figcaption></figure>")
 
