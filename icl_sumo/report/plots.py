@@ -298,7 +298,7 @@ def plot_grid(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m") -> P
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
     fig.suptitle(f"{statistic} per mechanism: mean over seeds, bars = 95 % t-interval over seeds", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.06 / nrow))  # room for the title
     return _save(plt, fig, png)
 
 
@@ -472,5 +472,5 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
         ax.set_visible(False)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.06 / nrow) if title else None)
     return _save(plt, fig, png)
