@@ -75,6 +75,19 @@ def lane_polylines(net_path: Path | str) -> list[np.ndarray]:
     ]
 
 
+def draw_lanes(ax, net_path: Path | str, *, linewidth: float = 0.4, color: str = "0.2"):
+    """Draw all lanes of the network on matplotlib axes ``ax`` (network metres, equal
+    aspect); returns the LineCollection. The drawing of :func:`plot_network`, for other
+    figures drawn over the map (they carry the OSM attribution)."""
+    from matplotlib.collections import LineCollection
+
+    lines = LineCollection(lane_polylines(net_path), linewidths=linewidth, colors=color)
+    ax.add_collection(lines)
+    ax.autoscale()
+    ax.set_aspect("equal")
+    return lines
+
+
 def plot_formats() -> list[str]:
     """Image file types the figure writer supports (extensions without the dot)."""
     from matplotlib.figure import Figure
@@ -97,18 +110,14 @@ def plot_network(net_path: Path | str, png_path: Path | str, *, dpi: int = 150, 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
 
     out = Path(png_path)
     fmt = out.suffix[1:].lower()
     if fmt not in plot_formats():
         raise DataError(f"cannot draw to {out}: unknown image type '.{fmt}'; use one of "
                         f"{', '.join('.' + f for f in plot_formats())}")
-    lines = lane_polylines(net_path)
     fig, ax = plt.subplots(figsize=(8, 8))
-    ax.add_collection(LineCollection(lines, linewidths=0.4, colors="0.2"))
-    ax.autoscale()
-    ax.set_aspect("equal")
+    draw_lanes(ax, net_path)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or Path(net_path).name)
