@@ -38,6 +38,7 @@ from .errors import ConfigError
 from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .gnss.config import GnssConfig
 from .traffic.demand import DemandConfig
+from .truth.config import HostConfig
 
 SCENARIO_FILE = "scenario.toml"
 
@@ -156,6 +157,7 @@ class Scenario:
     dsrc: DsrcConfig = field(default_factory=DsrcConfig)
     demand: DemandConfig = field(default_factory=DemandConfig)
     stationary: StationaryConfig = field(default_factory=StationaryConfig)
+    host: HostConfig = field(default_factory=HostConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
     estimation: EstimationConfig = field(default_factory=EstimationConfig)
     centralized: CentralizedConfig = field(default_factory=CentralizedConfig)

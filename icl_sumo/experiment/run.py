@@ -66,6 +66,7 @@ from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import SumoSession, sumo_command
 from ..traffic.warmup import ensure_warm_state, warm_state_path, warmup_replay_command
+from ..truth.replay import HostPlan, HostReplay, plan_host
 from ..truth.source import TruthSource
 from .progress import Progress, StageClock
 from .record import RunRecorder, SpaceReserve, atomic_write_csv, atomic_write_json, atomic_write_text, write_error
@@ -114,6 +115,7 @@ class RunInputs:
     ephemeris: Ephemeris  # loaded and checked to cover the run's GNSS time
     provenance: dict  # SHA-256 of every input file (SUMO inputs and the ephemeris)
     ephemeris_notes: tuple[str, ...] = ()  # broadcast records left out (orbit disagrees with its neighbours)
+    host: HostPlan | None = None  # the replayed host ([host]), read, checked and matched
 
 
 #: Satellites a receiver needs for a fix (x, y, z or height, clock).
@@ -141,6 +143,7 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
                            f"SUMO splits its file lists at commas; move the scenario (or the route file) to a folder whose path has no comma")
     net_path = ensure_network(scenario.network.name, log=log)
     frame = GeoFrame.from_net_file(net_path, scenario.network.ground_height_m)
+    host = _plan_host(scenario, net_path, frame)
     eph_path = data_file(scenario.gnss.ephemeris_file)
     ephemeris = Ephemeris.from_rinex(eph_path)
     check_satellites(scenario, ephemeris, frame)
@@ -168,9 +171,22 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
     if any(m != "raw" for m in scenario.estimation.mechanisms):
         lane_arrays_cached(net_path, log=log)  # made (or repaired) now, not inside the run
     provenance = {**hashes, str(eph_path): file_sha256(eph_path)}
+    if host is not None:
+        provenance[str(host.path)] = file_sha256(host.path)
     return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
                      tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris, provenance,
-                     tuple(ephemeris.flag_notes()))
+                     tuple(ephemeris.flag_notes()), host)
+
+
+def _plan_host(scenario: Scenario, net_path: Path, frame: GeoFrame) -> HostPlan | None:
+    """The scenario's host (``[host]``) read, checked on the network and matched to its
+    edges (truth/replay.py), or None without one."""
+    if not scenario.host.enabled:
+        return None
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_path), withInternal=False, withPrograms=False)
+    return plan_host(scenario.host, net, frame, scenario.network.name)
 
 
 def check_satellites(scenario: Scenario, ephemeris: Ephemeris, frame: GeoFrame) -> None:
@@ -329,7 +345,8 @@ def _create_run_folder(out_dir: Path) -> list[Path]:
 
 def _remove_run_folder(out: Path, created: list[Path]) -> None:
     """Undo a run folder in which nothing was recorded: our files, then the folders we made."""
-    for name in ("config.toml", "manifest.json", SUMO_CONFIGURATION, "agreement.csv", "dsrc.csv", SpaceReserve.NAME):
+    for name in ("config.toml", "manifest.json", SUMO_CONFIGURATION, "agreement.csv", "dsrc.csv", "host.csv",
+                 SpaceReserve.NAME):
         try:
             (out / name).unlink()
         except FileNotFoundError:
@@ -444,7 +461,7 @@ def _close_run(out, created, scenario, inputs, manifest, reserve, outcome, stats
                             with held.released():
                                 from ..report.plots import run_figures
 
-                                run_figures(out, inputs.frame)
+                                run_figures(out, inputs.frame, net_path=inputs.net_path)
                         except KeyboardInterrupt as exc:
                             manifest["figures"] = "interrupted while drawing; some figures are missing"
                             held.pending.append(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
@@ -527,6 +544,8 @@ def build_components(scenario: Scenario, inputs: RunInputs) -> RunComponents:
                                      centralized=scenario.centralized, icl=scenario.icl)
     truth = SumoSession(inputs.sumo_cmd, penetration=scenario.traffic.penetration,
                         penetration_key=inputs.seeds.penetration_key)
+    if inputs.host is not None:  # the recorded host drives inside the traffic, always connected
+        truth = HostReplay(truth, inputs.host, step_length_s=scenario.sumo.step_length_s)
     channel = DsrcChannel(scenario.dsrc, inputs.seeds.dsrc_key)
     return RunComponents(truth, gnss, gnss.receiver_bank(motion), channel, estimators)
 
@@ -543,6 +562,7 @@ class LoopStats:
     n_sats: int = 0  # most satellites seen in one epoch
     dsrc: dict = dataclasses.field(default_factory=dict)
     filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
+    host: dict = dataclasses.field(default_factory=dict)  # the replayed host (HostReplay.report)
     #: ``[simulated s, wall s]`` of the measured period every TIMELINE_S simulated seconds
     timeline: list = dataclasses.field(default_factory=list)
     clock: StageClock = dataclasses.field(
@@ -563,6 +583,7 @@ class LoopStats:
             "wall_timeline_s": self.timeline,
             **({"dsrc": self.dsrc} if self.dsrc else {}),
             **({"filters": self.filters} if self.filters else {}),
+            **({"host": self.host} if self.host else {}),
         }
 
 
@@ -626,6 +647,9 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
         finally:
             stats.measured_wall_s = time.perf_counter() - t_wall
             bar.close()
+            if isinstance(parts.truth, HostReplay):  # where SUMO put the host against its recording
+                atomic_write_csv(out / "host.csv", parts.truth.table())
+                stats.host = parts.truth.report()
             if parts.estimators is not None:
                 stats.filters = parts.estimators.diagnostics()
                 stats.dsrc = _channel_report(scenario, parts.channel, out, max(stats.n_sats, 4))
