@@ -101,6 +101,7 @@ def write_report(folder: Path, out: Path | None = None) -> Path:
         out = out / "report.html"
     if not out.parent.is_dir():
         raise IclError(f"cannot write {out}: the folder {out.parent} does not exist; create it or give another --out")
+    check_target(out, folder)
     sections = {"run": run_sections, "sweep": sweep_sections, "study": study_sections}[kind](folder)
     title = f"{kind} report: {folder.resolve().name}"
     page = render_page(title, str(folder.resolve()), sections)
@@ -111,10 +112,32 @@ def write_report(folder: Path, out: Path | None = None) -> Path:
     return out
 
 
+#: Written into every page's head: an existing file is replaced only if it carries this.
+GENERATOR = '<meta name="generator" content="icl_sumo report">'
+
+
+def check_target(out: Path, folder: Path) -> None:
+    """IclError unless ``out`` may be written: an ``.html`` path that is new or an earlier
+    report (never a file of the input folder other than its report, never a device)."""
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise IclError(f"--out {out}: a report is an .html file; give a path ending in .html")
+    if out.exists() or out.is_symlink():
+        if not out.is_file():
+            raise IclError(f"--out {out} exists and is not a regular file; give another path")
+        try:
+            with open(out, "rb") as fh:
+                head = fh.read(4096).decode("utf-8", errors="replace")
+        except OSError as exc:
+            raise IclError(f"--out {out}: cannot read it ({exc.strerror or exc}); give another path") from None
+        if GENERATOR not in head:
+            raise IclError(f"--out {out} exists and is not a report written by icl_sumo; remove it or give another "
+                           f"path (nothing else is overwritten)")
+
+
 def render_page(title: str, subtitle: str, sections: list[str]) -> str:
     """The whole HTML document: head with inline CSS, the sections, the attribution footer."""
     return (
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+        f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n{GENERATOR}\n"
         f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n<title>{_e(title)}</title>\n"
         f"<style>{CSS}</style>\n</head>\n<body>\n<h1>{_e(title)}</h1>\n<p class=\"meta\">{_e(subtitle)}</p>\n"
         + "\n".join(sections)
@@ -131,7 +154,8 @@ def run_sections(folder: Path) -> list[str]:
     manifest = _read_json(folder / "manifest.json")
     summary = _read_csv(folder / "summary.csv")
     out = [_status_html(manifest), _run_facts_html(manifest)]
-    out.append(_section("Overall summary per mechanism", _overall_html(summary)))
+    out.append(_section("Overall summary per mechanism",
+                        _overall_html(summary, present=(folder / "summary.csv").is_file())))
     png, map_note = make_error_map(folder, summary)
     first = [_figure_html(png, "error_map.png", RUN_FIGURES["error_map.png"], wide=True)] if png else []
     captions = {k: v for k, v in RUN_FIGURES.items() if k not in ("dsrc_pdr.png", "error_map.png")}
@@ -171,9 +195,10 @@ def _run_facts_html(manifest: dict) -> str:
     return _section("Run", _kv_table(facts))
 
 
-def _overall_html(summary: pd.DataFrame | None) -> str:
+def _overall_html(summary: pd.DataFrame | None, present: bool = False) -> str:
     if summary is None:
-        return "<p class=\"status bad\">summary.csv is missing: the run wrote no summary</p>"
+        return ("<p class=\"status bad\">summary.csv is unreadable (damaged or cut short)</p>" if present else
+                "<p class=\"status bad\">summary.csv is missing: the run wrote no summary</p>")
     rows = summary[summary["vehicle_id"].astype(str) == "ALL"].drop(columns=["vehicle_id"])
     if rows.empty:
         return "<p class=\"note\">summary.csv has no overall (ALL) rows</p>"
@@ -277,17 +302,39 @@ def sweep_sections(folder: Path, level: int = 2) -> list[str]:
 def _runs_html(folder: Path) -> str:
     """A table of the run folders below ``folder``: status, seed, simulated and wall time."""
     rows = []
-    for run in sorted(p for p in folder.iterdir() if (p / "manifest.json").is_file()):
+    runs = sorted(p for p in folder.iterdir() if (p / "manifest.json").is_file())
+    aside = [p.name for p in runs if _SET_ASIDE.search(p.name)]  # a resumed sweep's unfinished attempts
+    for run in (p for p in runs if not _SET_ASIDE.search(p.name)):
         m = _read_json(run / "manifest.json", required=False)
         rows.append({"run": run.name, "status": m.get("status", "unreadable manifest"), "seed": m.get("seed"),
                      "simulated_s": m.get("simulated_s"), "wall_s": m.get("wall_s"), "rows": m.get("rows")})
+    spec = _read_json(folder / "sweep.json", required=False)
+    expected = len(spec.get("seeds", [])) * _n_cells(spec.get("grid", {})) if spec.get("seeds") else None
+    note = (f"<p class=\"note\">set aside by a resumed sweep (unfinished attempts, kept): {_e(', '.join(aside))}</p>"
+            if aside else "")
     if not rows:
-        return "<p class=\"note\">no run folders</p>"
+        return "<p class=\"status bad\">no run folders" + (f" (the grid has {expected} runs)" if expected else "") + \
+            "</p>" + note
     table = pd.DataFrame(rows)
     bad = table["status"] != "complete"
+    missing = expected - len(table) if expected is not None and expected > len(table) else 0
     head = (f"<div class=\"status bad\">{int(bad.sum())} of {len(table)} runs not complete</div>" if bad.any()
             else f"<p>{len(table)} runs, all complete.</p>")
-    return head + _df_html(table)
+    if missing:
+        head += f"<div class=\"status bad\">{missing} of the grid's {expected} runs have no folder</div>"
+    return head + note + _df_html(table)
+
+
+#: the name of a run folder a resumed sweep set aside (experiment/sweep.py)
+_SET_ASIDE = re.compile(r"\.unfinished-\d+$")
+
+
+def _n_cells(grid) -> int:
+    """How many cells a sweep.json grid has (the product of its value lists; 1 without any)."""
+    n = 1
+    for values in (grid.values() if isinstance(grid, dict) else []):
+        n *= len(values) if isinstance(values, list) and values else 1
+    return n
 
 
 # --- a study ---------------------------------------------------------------------------------
@@ -312,7 +359,12 @@ def study_sections(folder: Path) -> list[str]:
             out.append(_details(f"{csv.name} ({len(table)} rows)", _df_html(table)))
     out.append(_section("Figures", _figures_html(folder, {}, default_caption=_study_caption)))
     arms = sorted(p for p in folder.iterdir() if (p / "sweep.json").is_file())
+    named = [a.get("name") for a in spec.get("arms", []) if isinstance(a, dict)]
+    lost = [n for n in named if n not in {a.name for a in arms}]
     listing = _df_html(pd.DataFrame([_arm_row(a) for a in arms])) if arms else "<p class=\"note\">no arms</p>"
+    if lost:
+        listing = (f"<div class=\"status bad\">arm(s) named in study.json without a folder: {_e(', '.join(map(str, lost)))}"
+                   f"</div>") + listing
     out.append(_section("Arms", listing))
     for arm in arms:
         out.append(_section(f"Arm {arm.name}", "".join(sweep_sections(arm, level=4)), 3))
@@ -326,7 +378,7 @@ def _study_caption(png: Path) -> str:
 def _arm_row(arm: Path) -> dict:
     spec = _read_json(arm / "sweep.json", required=False)
     statuses = [(_read_json(r / "manifest.json", required=False).get("status"))
-                for r in arm.iterdir() if (r / "manifest.json").is_file()]
+                for r in arm.iterdir() if (r / "manifest.json").is_file() and not _SET_ASIDE.search(r.name)]
     return {"arm": arm.name, "grid": _compact(spec.get("grid", {})), "seeds": _compact(spec.get("seeds", [])),
             "runs": len(statuses), "complete": sum(s == "complete" for s in statuses),
             "stats": "yes" if (arm / "sweep_stats.md").is_file() else "missing"}

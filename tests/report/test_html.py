@@ -167,3 +167,31 @@ def test_other_folders_are_one_line_errors(tmp_path, capsys):
     assert err.count("\n") == 1 and err.startswith("error: ") and "Traceback" not in err
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+def test_out_never_overwrites_what_is_not_a_report(tiny_run, tmp_path):
+    """--out refuses the run's own files, non-HTML paths and files it did not write; an
+    earlier report is replaced."""
+    run = _copy(tiny_run, tmp_path / "run")
+    before = (run / "manifest.json").read_bytes()
+    with pytest.raises(IclError, match="ending in .html"):
+        write_report(run, run / "manifest.json")
+    other = tmp_path / "notes.html"
+    other.write_text("<html>my notes</html>")
+    with pytest.raises(IclError, match="not a report written by icl_sumo"):
+        write_report(run, other)
+    assert (run / "manifest.json").read_bytes() == before and other.read_text() == "<html>my notes</html>"
+    first = write_report(run, tmp_path / "r.html")
+    assert write_report(run, first) == first  # a report of its own is replaced
+
+
+def test_set_aside_attempts_are_not_counted_as_runs_and_missing_ones_are(tiny_run, tmp_path):
+    sweep = _fake_sweep(tiny_run, tmp_path / "sweep")
+    aside = _copy(tiny_run, sweep / "alpha0.5_seed1.unfinished-1")
+    manifest = json.loads((aside / "manifest.json").read_text())
+    (aside / "manifest.json").write_text(json.dumps(manifest | {"status": "interrupted"}))
+    text = "".join(_check_page(write_report(sweep)).text)
+    assert "2 runs, all complete." in text and "alpha0.5_seed1.unfinished-1" in text
+    shutil.rmtree(sweep / "alpha0.2_seed1")
+    text = "".join(_check_page(write_report(sweep)).text)
+    assert "1 of the grid's 2 runs have no folder" in text
