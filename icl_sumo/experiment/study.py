@@ -52,8 +52,8 @@ import pandas as pd
 from ..errors import ConfigError, IclError
 from ..report.summary import neighbours_within
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
-from .sweep import SweepPoint, _column, _is_complete, _point_overrides, grid_points, parse_ints, seed_intervals, \
-    stats_markdown, sweep
+from .sweep import RunsFailed, SweepPoint, _column, _is_complete, _point_overrides, check_scheduler, grid_points, \
+    parse_ints, seed_intervals, stats_markdown, sweep
 
 #: Marks a study folder.
 STUDY_MARKER = "study.json"
@@ -107,11 +107,19 @@ class Study:
 def resolve_study_path(path: str | Path) -> Path:
     """``studies/ring4``, ``studies/ring4.toml`` or a folder holding ``study.toml``."""
     p = Path(path)
-    for cand in (p, p.with_name(p.name + ".toml"), p / "study.toml"):
+    cands = [p] + ([] if p.suffix == ".toml" else [p.with_name(p.name + ".toml"), p / "study.toml"])
+    for cand in cands:
         if cand.is_file():
             return cand
-    raise ConfigError(f"study {path}: no such study file (tried {p}, {p.name}.toml and {p}/study.toml); "
+    raise ConfigError(f"study {path}: no such study file (tried {', '.join(str(c) for c in cands)}); "
                       f"give a file under studies/, e.g. studies/ring4")
+
+
+def _check_name(name: Any, what: str) -> str:
+    """A name that is also a folder name: letters, digits, '_' or '-'."""
+    if not isinstance(name, str) or not name or not all(c.isascii() and (c.isalnum() or c in "_-") for c in name):
+        raise ConfigError(f"{what} needs a name of letters, digits, '_' or '-' (it names a folder), not {name!r}")
+    return name
 
 
 def _strings(value: Any, what: str) -> tuple[str, ...]:
@@ -141,9 +149,7 @@ def _arms(raw: Any, where: str) -> tuple[Arm, ...]:
         if unknown:
             raise ConfigError(f"{where}: [[arms]] #{k + 1} has unknown key(s) {sorted(unknown)}; "
                               f"an arm has name, set and grid")
-        name = a.get("name")
-        if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_-" for c in name):
-            raise ConfigError(f"{where}: [[arms]] #{k + 1} needs a name of letters, digits, '_' or '-' (its folder)")
+        name = _check_name(a.get("name"), f"{where}: [[arms]] #{k + 1}")
         grid = a.get("grid", {})
         if not isinstance(grid, dict) or any(not isinstance(v, list) or not v for v in grid.values()):
             raise ConfigError(f"{where}: arm {name}: grid must map settings to lists of values, "
@@ -166,11 +172,15 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
     from ..scenario import load_scenario
 
     file = resolve_study_path(path)
-    text = file.read_text(encoding="utf-8")
     try:
+        text = file.read_text(encoding="utf-8")
         data = tomllib.loads(text)
+    except UnicodeDecodeError:
+        raise ConfigError(f"{file}: not a UTF-8 text file; a study is a TOML file (see studies/ring4.toml)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: not valid TOML ({exc}); fix the file") from None
+    except OSError as exc:
+        raise ConfigError(f"{file}: cannot read it ({exc.strerror or exc})") from None
     unknown = set(data) - {"study", "table", "arms"}
     if unknown:
         raise ConfigError(f"{file}: unknown table(s) {sorted(unknown)}; a study has [study], [table] and [[arms]]")
@@ -183,6 +193,7 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
     for key in ("name", "scenario", "seeds", "metrics"):
         if key not in s:
             raise ConfigError(f"{file}: [study] needs {key}")
+    _check_name(s["name"], f"{file}: [study]")
     metrics = _strings(s["metrics"], f"{file}: [study] metrics")
     bad = [m for m in metrics if m not in STATISTICS]
     if bad or not metrics:
@@ -202,8 +213,9 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
     sets = list(_strings(s.get("set", []), f"{file}: [study] set"))
     duration = duration_s if duration_s is not None else s.get("duration_s")
     if duration is not None:
-        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
-            raise ConfigError(f"duration {duration!r} is not allowed: expected seconds > 0")
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration < float("inf"):
+            where = "--duration" if duration_s is not None else f"{file}: [study] duration_s ="
+            raise ConfigError(f"{where} {duration!r} is not allowed: expected seconds > 0 (a number)")
         sets.append(f"sumo.duration_s={float(duration)!r}")
     table = data.get("table", {})
     if not isinstance(table, dict) or set(table) - {"mechanisms", "labels"}:
@@ -222,10 +234,30 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
     )
     if study.x is not None and study.x not in study.keys:
         raise ConfigError(f"{file}: [study] x = {study.x!r} is none of the arms' grid settings ({study.keys})")
+    mechanisms: set[str] = set()
     for arm in study.arms:  # every run's settings, before anything runs (a bad one fails here)
         for pt in grid_points(list(arm.grid.items()), study.seeds):
-            load_scenario(study.scenario, _run_overrides(study, arm, pt))
+            try:
+                sc = load_scenario(study.scenario, _run_overrides(study, arm, pt))
+            except ConfigError as exc:
+                raise ConfigError(f"{file}: arm {arm.name}: {exc}") from None
+            mechanisms |= set(sc.estimation.mechanisms)
+    _check_metrics(study, mechanisms)
     return study
+
+
+def _check_metrics(study: Study, mechanisms: set[str]) -> None:
+    """ConfigError for a table that could only come out empty: a table mechanism no arm
+    runs, or metrics that only filter mechanisms have when no arm runs one."""
+    missing = [m for m in (study.mechanisms or ()) if m not in mechanisms]
+    if missing:
+        raise ConfigError(f"{study.path}: [table] mechanisms names {missing[0]}, which no arm runs "
+                          f"(the arms run {', '.join(sorted(mechanisms))}); add it to an arm's estimation.mechanisms")
+    filters = mechanisms - {"raw"}
+    needs_filter = [m for m in study.metrics if m in ("spread_m", "common_rmse_m", "loss_share")]
+    if needs_filter and not filters:
+        raise ConfigError(f"{study.path}: metric {needs_filter[0]} needs a filter mechanism (centralized, "
+                          f"decentralized or icl) in an arm; the arms run only raw")
 
 
 def _run_overrides(study: Study, arm: Arm, pt: SweepPoint) -> list[str]:
@@ -235,11 +267,14 @@ def _run_overrides(study: Study, arm: Arm, pt: SweepPoint) -> list[str]:
 def check_study_dir(out: Path, study: Study) -> None:
     """IclError unless ``out`` is new, empty, or a folder this study wrote."""
     marker = out / STUDY_MARKER
+    if out.exists() and not out.is_dir():
+        raise IclError(f"--out {out} is a file, not a folder; give a new folder or this study's folder")
     if marker.exists():
         try:
             found = json.loads(marker.read_text(encoding="utf-8")).get("name")
-        except (OSError, ValueError):
-            found = None
+        except (OSError, ValueError, AttributeError):
+            raise IclError(f"--out {out}: its {STUDY_MARKER} is unreadable (damaged); give another --out, or remove "
+                           f"{marker} to adopt the folder") from None
         if found != study.name:
             raise IclError(f"--out {out} holds study {found!r}, not {study.name!r}; choose another --out")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -252,6 +287,17 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
     the Markdown table. Re-running resumes (complete runs with the same settings are kept)."""
     out = Path(out)
     check_study_dir(out, study)
+    if scheduler:
+        check_scheduler(scheduler)
+
+    def arm_sweep(arm: Arm, check_only: bool):
+        return sweep(study.scenario, [], study.seeds, out / arm.name, grid=dict(arm.grid),
+                     overrides=(*study.overrides, *arm.overrides), workers=workers,
+                     scheduler=None if check_only else scheduler, progress=progress, log=lambda _m: None,
+                     allow_no_grid=True, desc=f"{study.name}:{arm.name}", check_only=check_only)
+
+    for arm in study.arms:  # every arm's folder and complete runs checked before anything is written or run
+        arm_sweep(arm, check_only=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / STUDY_MARKER, {
@@ -266,12 +312,8 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
     failed: list[str] = []
     for arm in study.arms:
         try:
-            sweep(study.scenario, [], study.seeds, out / arm.name, grid=dict(arm.grid),
-                  overrides=(*study.overrides, *arm.overrides), workers=workers, scheduler=scheduler,
-                  progress=progress, log=lambda _m: None, allow_no_grid=True, desc=f"{study.name}:{arm.name}")
-        except IclError as exc:
-            if "run(s) of the sweep failed" not in str(exc):
-                raise
+            arm_sweep(arm, check_only=False)
+        except RunsFailed as exc:  # the other arms still run; the tables say what is there
             failed.append(f"arm {arm.name}: {exc}")
     runs = collect_study(study, out)
     keys = ["arm", *study.keys]
@@ -293,6 +335,11 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
         raise write_error(out, exc) from exc
     if failed:
         raise IclError(f"{len(failed)} arm(s) of the study had failed runs, first: {failed[0]}")
+    empty = [m for m in study.metrics if runs.empty or m not in runs or not pd.to_numeric(runs[m], errors="coerce").notna().any()]
+    if empty:
+        why = f" (no run has a vehicle {study.host!r})" if study.host and empty[0].startswith("host_") else ""
+        raise IclError(f"metric {empty[0]} has no value in any run of the study{why}; the tables in {out} lack it: "
+                       f"fix the study file (metrics, host) and run it again")
     return table_md
 
 

@@ -41,6 +41,10 @@ from .record import atomic_write_csv, atomic_write_json, atomic_write_text, writ
 from ..report.summary import ERR_SUFFIX, error_columns, stats
 
 
+class RunsFailed(IclError):
+    """Some runs of a sweep failed (the others are complete and summarised)."""
+
+
 @dataclass(frozen=True)
 class SweepPoint:
     """One run of a sweep: the grid cell's settings (``(key, value)`` pairs in grid order)
@@ -138,24 +142,32 @@ def parse_floats(text: str, what: str) -> list[float]:
         raise ConfigError(f"{what} {text!r} is not a comma-separated list of numbers, e.g. 0.1,0.3,0.5") from None
 
 
+_INT = re.compile(r"[0-9]+")
+
+
 def parse_ints(text: str, what: str) -> list[int]:
-    """``"1,2,5-8"`` -> ``[1, 2, 5, 6, 7, 8]`` (ranges inclusive); ConfigError naming a bad item."""
+    """``"1,2,5-8"`` -> ``[1, 2, 5, 6, 7, 8]`` (ranges inclusive, ASCII digits only);
+    ConfigError naming a bad item, an empty list or a number given twice."""
     out: list[int] = []
     for item in (v.strip() for v in text.split(",")):
         if not item:
             continue
         lo, dash, hi = item.partition("-")
-        try:
-            if dash and lo.strip():
-                a, b = int(lo), int(hi)
-                if b < a:
-                    raise ConfigError(f"{what} {text!r}: the range {item} runs backwards; write it low-high, e.g. 1-10")
-                out.extend(range(a, b + 1))
-            else:
-                out.append(int(item))
-        except ValueError:
+        if dash and _INT.fullmatch(lo) and _INT.fullmatch(hi):
+            a, b = int(lo), int(hi)
+            if b < a:
+                raise ConfigError(f"{what} {text!r}: the range {item} runs backwards; write it low-high, e.g. 1-10")
+            out.extend(range(a, b + 1))
+        elif _INT.fullmatch(item.removeprefix("-")):  # a negative seed: the scenario says what is allowed
+            out.append(int(item))
+        else:
             raise ConfigError(f"{what} {text!r} is not a comma-separated list of whole numbers or ranges, "
-                              f"e.g. 1,2,3 or 1-10") from None
+                              f"e.g. 1,2,3 or 1-10")
+    if not out:
+        raise ConfigError(f"{what} {text!r} lists no number; give e.g. 1,2,3 or 1-10")
+    twice = next((v for k, v in enumerate(out) if v in out[:k]), None)
+    if twice is not None:
+        raise ConfigError(f"{what} {text!r} lists {twice} twice; give each once")
     return out
 
 
@@ -265,10 +277,13 @@ def sweep(
     log: Callable[[str], None] = print,
     allow_no_grid: bool = False,
     desc: str = "sweep",
-) -> pd.DataFrame:
+    check_only: bool = False,
+) -> pd.DataFrame | None:
     """Run the grid (the product of ``penetrations`` and every ``grid`` setting's values,
     times ``seeds``); returns (and writes) the sweep summary. ``allow_no_grid``: no
-    settings at all is one cell, the scenario as it is, over the seeds (a study's arm)."""
+    settings at all is one cell, the scenario as it is, over the seeds (a study's arm).
+    ``check_only``: every check (the grid, each point's scenario, the folder, complete runs
+    made with other settings, the scheduler) and nothing written or run; returns None."""
     penetrations = list(penetrations or [])
     grid = {k: list(v) for k, v in (grid or {}).items()}
     if PENETRATION_KEY in grid and penetrations:
@@ -305,6 +320,10 @@ def sweep(
             f"{out_dir} holds {len(differ)} complete run(s) made with other settings than requested "
             f"({pt.name}: {'; '.join(diff[:3])}{more}); to start afresh choose another --out or remove {out_dir}"
         )
+    if scheduler and todo:
+        check_scheduler(scheduler)
+    if check_only:
+        return None
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out_dir / SWEEP_MARKER, {"scenario": str(scenario_path), "overrides": list(overrides),
@@ -354,7 +373,7 @@ def sweep(
     except OSError as exc:
         raise write_error(out_dir, exc) from exc
     if failures:
-        raise IclError(f"{len(failures)} run(s) of the sweep failed, first: {failures[0]} (re-run the sweep to retry them)")
+        raise RunsFailed(f"{len(failures)} run(s) of the sweep failed, first: {failures[0]} (re-run the sweep to retry them)")
     return table
 
 
@@ -371,12 +390,31 @@ def grid_points(axes: Sequence[tuple[str, Sequence[Any]]], seeds: Sequence[int])
     return points
 
 
+def connect(scheduler: str):
+    """A dask client of the scheduler at ``scheduler``; IclError (one line) when the address
+    is malformed or nothing answers there."""
+    from dask.distributed import Client
+
+    try:
+        return Client(scheduler, timeout="10s")
+    except (OSError, ValueError, TypeError) as exc:  # a bad address, or no scheduler answering
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise IclError(f"--scheduler {scheduler}: cannot reach a dask scheduler there ({why[:160]}); give its "
+                       f"address as tcp://HOST:PORT (dask-scheduler prints it) or leave --scheduler out to run here") \
+            from None
+
+
+def check_scheduler(scheduler: str) -> None:
+    """IclError unless a dask scheduler answers at ``scheduler`` (checked before anything is written)."""
+    connect(scheduler).close()
+
+
 def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, failures) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        client = connect(scheduler)
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=40)

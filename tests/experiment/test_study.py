@@ -100,11 +100,41 @@ def test_a_study_runs_its_arms_and_writes_intervals_host_and_channel_figures(tmp
     (('seeds = "1-2"', 'seeds = "2-1"'), "runs backwards"),
     (("[table]", "[tabel]"), "unknown table"),
     (("duration_s = 2.0", "duration_s = -1.0"), "expected seconds > 0"),
-    (('set = ["output.figures=false"]', 'set = ["output.figures=maybe"]'), "output.figures"),
+    (('set = ["output.figures=false"]', 'set = ["output.figures=maybe"]'), "arm cen: .*output.figures"),
+    (('name = "small"', 'name = "../escape"'), "needs a name of letters"),
+    (('[table]', '[table]\nmechanisms = ["icl"]'), "names icl, which no arm runs"),
+    (('"raw", "centralized"', '"raw"'), None),
 ])
 def test_bad_study_files_name_the_problem(tmp_path, change, match):
+    text = SMALL.replace(*change)
+    if match is None:  # both arms without a filter: the channel's and the filters' metrics cannot be had
+        text, match = text.replace('"raw", "decentralized"', '"raw"'), "needs a filter mechanism"
+        text = text.replace('metrics = ["rmse_m", "host_rmse_m", "loss_share"', 'metrics = ["rmse_m", "spread_m"')
     with pytest.raises(ConfigError, match=match):
-        load_study(_write(tmp_path, SMALL.replace(*change)))
+        load_study(_write(tmp_path, text))
+
+
+def test_a_study_file_that_is_not_text_is_one_error(tmp_path):
+    (tmp_path / "b.toml").write_bytes(b"\xff\xfe[study]\n")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        load_study(tmp_path / "b.toml")
+
+
+def test_a_refused_rerun_changes_nothing_and_a_missing_host_is_an_error(tmp_path, isolated_cache, capsys):
+    """Another duration into the same folder is refused before study.json is touched; a
+    host no run has leaves its metric empty, which is an error, not an empty table."""
+    text = SMALL.replace('host = "st000"', 'host = "nobody"').replace("seeds = \"1-2\"", "seeds = [1]")
+    text = text.replace('grid = { "dsrc.max_range_m" = [300.0, 600.0] }', 'grid = { "dsrc.max_range_m" = [300.0] }')
+    f = _write(tmp_path, text)
+    out = tmp_path / "out"
+    assert main(["study", str(f), "--out", str(out), "--workers", "1", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "metric host_rmse_m has no value in any run of the study (no run has a vehicle 'nobody')" in err
+    marker = (out / "study.json").read_bytes()
+    assert main(["study", str(f), "--out", str(out), "--workers", "1", "--duration", "3", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "made with other settings" in err and "sumo.duration_s" in err and err.count("\n") == 1
+    assert (out / "study.json").read_bytes() == marker
 
 
 def test_study_command_line_errors_are_one_line(tmp_path, capsys):
@@ -113,6 +143,13 @@ def test_study_command_line_errors_are_one_line(tmp_path, capsys):
     assert err.startswith("error: study") and "no such study file" in err and err.count("\n") == 1
     assert main(["study", str(_write(tmp_path, SMALL)), "--grid", "icl.alpha=0.1,0.2"]) == 2
     assert "the study has no grid setting icl.alpha" in capsys.readouterr().err
+    out = tmp_path / "o"
+    assert main(["study", str(_write(tmp_path, SMALL)), "--seeds", " , ", "--out", str(out)]) == 2
+    assert "--seeds ' , ' lists no number" in capsys.readouterr().err and not out.exists()
+    assert main(["study", str(_write(tmp_path, SMALL)), "--scheduler", "notanaddress", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler notanaddress: cannot reach a dask scheduler" in err and err.count("\n") == 1
+    assert not out.exists()
 
 
 def test_shipped_studies_load(isolated_cache):
@@ -128,8 +165,10 @@ def test_shipped_studies_load(isolated_cache):
 
 def test_seed_ranges():
     assert parse_ints("1-3,7", "--seeds") == [1, 2, 3, 7]
-    with pytest.raises(ConfigError, match="whole numbers or ranges"):
-        parse_ints("1-x", "--seeds")
+    for bad, match in (("1-x", "whole numbers or ranges"), ("1_000", "whole numbers or ranges"),
+                       ("\u0661", "whole numbers or ranges"), ("1,1", "lists 1 twice"), ("1-3,2", "lists 2 twice")):
+        with pytest.raises(ConfigError, match=match):
+            parse_ints(bad, "--seeds")
 
 
 def test_neighbours_within_counts_the_others_per_epoch():
