@@ -11,7 +11,11 @@ one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every
   the channel's figures as mechanism ``channel``);
 - ``study_table.csv``: per cell, mechanism and statistic the mean over seeds and its 95 %
   t-interval over seeds (tidy, one row each, :func:`icl_sumo.experiment.sweep.seed_intervals`);
-- ``study_table.md``: the same as a Markdown table (mechanisms by their labels);
+- ``study_table.md``: the same as a Markdown table (mechanisms by their labels), and the
+  paired differences (column ``paired``: a mechanism minus the reference in the same run,
+  one arm minus the other in the same cell and seed; their intervals are those of the
+  differences over seeds, which cancel what a seed shares, such as the size of its common
+  errors);
 - ``study.png``: each statistic against the study's x setting, with the intervals as bars;
 - ``study.json``: what was run (the study file's text, its arms, seeds, overrides).
 
@@ -31,6 +35,8 @@ The file::
     [table]                                 # optional
     mechanisms = ["icl:constant", "icl:varmin"]
     labels = { "icl:varmin" = "decentralized, optimised" }
+    reference = "centralized"               # optional: paired "<m> - centralized" per run
+    compare_arms = ["loss", "no_loss"]      # optional: paired "<a> - <b>" per cell and seed
 
     [[arms]]
     name = "constant"
@@ -94,6 +100,8 @@ class Study:
     x: str | None = None
     mechanisms: tuple[str, ...] | None = None
     labels: Mapping[str, str] = field(default_factory=dict)
+    reference: str | None = None
+    compare_arms: tuple[str, str] | None = None
 
     @property
     def keys(self) -> list[str]:
@@ -218,8 +226,21 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
             raise ConfigError(f"{where} {duration!r} is not allowed: expected seconds > 0 (a number)")
         sets.append(f"sumo.duration_s={float(duration)!r}")
     table = data.get("table", {})
-    if not isinstance(table, dict) or set(table) - {"mechanisms", "labels"}:
-        raise ConfigError(f"{file}: [table] takes mechanisms (a list) and labels (a table)")
+    if not isinstance(table, dict) or set(table) - {"mechanisms", "labels", "reference", "compare_arms"}:
+        raise ConfigError(f"{file}: [table] takes mechanisms (a list), labels (a table), reference (a mechanism) "
+                          f"and compare_arms (two arm names)")
+    reference = table.get("reference")
+    if reference is not None and not isinstance(reference, str):
+        raise ConfigError(f"{file}: [table] reference must be a mechanism's name, e.g. \"centralized\"")
+    compare = table.get("compare_arms")
+    if compare is not None:
+        compare = _strings(compare, f"{file}: [table] compare_arms")
+        names = [a.name for a in arms]
+        if len(compare) != 2 or compare[0] == compare[1] or not set(compare) <= set(names):
+            raise ConfigError(f"{file}: [table] compare_arms must name two different arms of the study ({names})")
+        if dict(arms[names.index(compare[0])].grid) != dict(arms[names.index(compare[1])].grid):
+            raise ConfigError(f"{file}: [table] compare_arms {list(compare)}: the two arms need the same grid "
+                              f"(the differences pair their runs cell by cell and seed by seed)")
     labels = table.get("labels", {})
     if not isinstance(labels, dict) or not all(isinstance(v, str) for v in labels.values()):
         raise ConfigError(f"{file}: [table] labels must map mechanisms to names, e.g. {{ \"icl:varmin\" = \"optimised\" }}")
@@ -230,7 +251,7 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
         overrides=tuple(sets) + tuple(overrides), arms=tuple(arms), metrics=metrics,
         host=str(host) if host else None, x=str(s["x"]) if s.get("x") else None,
         mechanisms=_strings(table["mechanisms"], f"{file}: [table] mechanisms") if "mechanisms" in table else None,
-        labels=dict(labels),
+        labels=dict(labels), reference=reference, compare_arms=tuple(compare) if compare else None,
     )
     if study.x is not None and study.x not in study.keys:
         raise ConfigError(f"{file}: [study] x = {study.x!r} is none of the arms' grid settings ({study.keys})")
@@ -249,9 +270,10 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
 def _check_metrics(study: Study, mechanisms: set[str]) -> None:
     """ConfigError for a table that could only come out empty: a table mechanism no arm
     runs, or metrics that only filter mechanisms have when no arm runs one."""
-    missing = [m for m in (study.mechanisms or ()) if m not in mechanisms]
+    missing = [m for m in (*(study.mechanisms or ()), *([study.reference] if study.reference else []))
+               if m not in mechanisms]
     if missing:
-        raise ConfigError(f"{study.path}: [table] mechanisms names {missing[0]}, which no arm runs "
+        raise ConfigError(f"{study.path}: [table] names the mechanism {missing[0]}, which no arm runs "
                           f"(the arms run {', '.join(sorted(mechanisms))}); add it to an arm's estimation.mechanisms")
     filters = mechanisms - {"raw"}
     needs_filter = [m for m in study.metrics if m in ("spread_m", "common_rmse_m", "loss_share")]
@@ -321,6 +343,11 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
     ci = ci[ci["n_seeds"] > 0]  # a statistic of other rows (the channel's, or a mechanism's)
     if study.mechanisms is not None:
         ci = ci[ci["mechanism"].isin([*study.mechanisms, _CHANNEL])]
+    ci = ci.assign(paired=False)
+    paired = paired_differences(study, runs)
+    if not paired.empty:
+        ci = pd.concat([ci, seed_intervals(paired, keys, statistics=_paired_metrics(study)).assign(paired=True)],
+                       ignore_index=True)
     table_md = study_markdown(study, ci)
     try:
         atomic_write_csv(out / "study_runs.csv", runs)
@@ -329,7 +356,7 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
         if not ci.empty:
             from ..report.plots import plot_study
 
-            plot_study(ci, study.x, list(study.metrics), out / "study.png", labels=study.labels,
+            plot_study(ci[~ci["paired"].astype(bool)], study.x, list(study.metrics), out / "study.png", labels=study.labels,
                        title=f"{study.name}: mean over seeds, bars = 95 % t-interval over seeds")
     except OSError as exc:
         raise write_error(out, exc) from exc
@@ -395,6 +422,44 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
     return pd.concat(rows, ignore_index=True)
 
 
+def _paired_metrics(study: Study) -> list[str]:
+    return [m for m in study.metrics if m not in CHANNEL_STATISTICS]
+
+
+def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
+    """Per run and seed, the differences that cancel what the seeds share (the same
+    vehicles, GNSS errors and packets): each mechanism minus ``[table] reference`` in the
+    same run (mechanism ``"<m> - <reference>"``), and the first of ``[table] compare_arms``
+    minus the second in the same cell and seed (arm ``"<a> - <b>"``). Their intervals over
+    seeds are far narrower than those of the levels when the seeds differ in how large
+    their common errors are. Same columns as :func:`collect_study`."""
+    metrics = [m for m in _paired_metrics(study) if m in runs]
+    if runs.empty or not metrics:
+        return runs.iloc[0:0]
+    keys = ["arm", *(_column(k) for k in study.keys), "seed"]
+    rows = runs[runs["mechanism"] != _CHANNEL]
+    out = []
+    if study.reference is not None:
+        ref = rows[rows["mechanism"] == study.reference][[*keys, *metrics]]
+        d = rows[rows["mechanism"] != study.reference].merge(ref, on=keys, suffixes=("", "_ref"))
+        for m in metrics:
+            d[m] = d[m] - d[f"{m}_ref"]
+        d["mechanism"] = d["mechanism"] + f" - {study.reference}"
+        out.append(d[[*keys, "mechanism", *metrics]])
+    if study.compare_arms is not None:
+        a, b = study.compare_arms
+        cell = [k for k in keys if k != "arm"]
+        d = rows[rows["arm"] == a].merge(rows[rows["arm"] == b][[*cell, "mechanism", *metrics]],
+                                         on=[*cell, "mechanism"], suffixes=("", "_b"))
+        for m in metrics:
+            d[m] = d[m] - d[f"{m}_b"]
+        d["arm"] = f"{a} - {b}"
+        out.append(d[[*keys, "mechanism", *metrics]])
+    if not out:
+        return runs.iloc[0:0]
+    return pd.concat(out, ignore_index=True)
+
+
 def study_markdown(study: Study, ci: pd.DataFrame) -> str:
     """The study's table: one row per cell and mechanism (mechanisms by their labels), the
     per-run channel figures in a second table; intervals as ``mean [low, high]``."""
@@ -404,11 +469,18 @@ def study_markdown(study: Study, ci: pd.DataFrame) -> str:
         return head + "(no complete runs)\n"
     mech = [m for m in study.metrics if m not in CHANNEL_STATISTICS]
     chan = [m for m in study.metrics if m in CHANNEL_STATISTICS]
+    paired = ci["paired"].astype(bool) if "paired" in ci else pd.Series(False, index=ci.index)
+    levels = ci[~paired]
     parts = [head]
     if mech:
-        parts.append(stats_markdown(ci[ci["mechanism"] != _CHANNEL], keys, statistics=mech, labels=study.labels))
+        parts.append(stats_markdown(levels[levels["mechanism"] != _CHANNEL], keys, statistics=mech,
+                                    labels=study.labels))
+    if paired.any():
+        parts.append("\nPaired differences (the same runs: a mechanism minus the reference, or one arm minus the "
+                     "other, per seed; negative = smaller):\n\n")
+        parts.append(stats_markdown(ci[paired], keys, statistics=mech))
     if chan:
         parts.append("\nPer run (the channel and the host's neighbourhood):\n\n")
-        parts.append(stats_markdown(ci[ci["mechanism"] == _CHANNEL], keys, statistics=chan))
+        parts.append(stats_markdown(levels[levels["mechanism"] == _CHANNEL], keys, statistics=chan))
     return "".join(parts)
 

@@ -102,7 +102,7 @@ def test_a_study_runs_its_arms_and_writes_intervals_host_and_channel_figures(tmp
     (("duration_s = 2.0", "duration_s = -1.0"), "expected seconds > 0"),
     (('set = ["output.figures=false"]', 'set = ["output.figures=maybe"]'), "arm cen: .*output.figures"),
     (('name = "small"', 'name = "../escape"'), "needs a name of letters"),
-    (('[table]', '[table]\nmechanisms = ["icl"]'), "names icl, which no arm runs"),
+    (('[table]', '[table]\nmechanisms = ["icl"]'), "names the mechanism icl, which no arm runs"),
     (('"raw", "centralized"', '"raw"'), None),
 ])
 def test_bad_study_files_name_the_problem(tmp_path, change, match):
@@ -195,3 +195,30 @@ def test_signals_layout_stands_vehicles_at_traffic_lights(annarbor_net):
     xy = np.array([positionAtShapeOffset(lane.getShape(), pos) for lane, pos in places])
     d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
     assert d[np.triu_indices(30, 1)].min() >= 100.0
+
+
+def test_paired_differences_cancel_what_the_seeds_share(tmp_path):
+    """A mechanism minus the reference in the same run, and one arm minus the other in the
+    same cell and seed: a seed-wide offset (a seed's larger common errors) cancels."""
+    from icl_sumo.experiment.study import paired_differences
+
+    text = SMALL.replace("[table]", '[table]\nreference = "centralized"\ncompare_arms = ["cen", "other"]')
+    text = text.replace('name = "raw_only"\nset = [\'estimation.mechanisms=["raw", "decentralized"]\']',
+                        'name = "other"\nset = [\'estimation.mechanisms=["raw", "centralized"]\']\n'
+                        'grid = { "dsrc.max_range_m" = [300.0, 600.0] }')
+    study = load_study(_write(tmp_path, text))
+    rows = []
+    for arm, extra in (("cen", 0.0), ("other", 0.25)):
+        for seed, offset in ((1, 0.0), (2, 3.0)):  # seed 2: everything 3 m larger
+            for mech, level in (("raw", 2.0), ("centralized", 1.0)):
+                rows.append({"arm": arm, "dsrc.max_range_m": 300.0, "seed": seed, "mechanism": mech,
+                             "rmse_m": level + offset + extra * (mech == "centralized")})
+    d = paired_differences(study, pd.DataFrame(rows))
+    ref = d[d["mechanism"] == "raw - centralized"]
+    assert set(ref["arm"]) == {"cen", "other"} and np.allclose(ref[ref["arm"] == "cen"]["rmse_m"], 1.0)
+    arms = d[d["arm"] == "cen - other"].set_index(["mechanism", "seed"])["rmse_m"]
+    assert np.allclose(arms.loc["centralized"], -0.25) and np.allclose(arms.loc["raw"], 0.0)
+    with pytest.raises(ConfigError, match="compare_arms must name two different arms"):
+        load_study(_write(tmp_path, text.replace('compare_arms = ["cen", "other"]', 'compare_arms = ["cen", "x"]')))
+    with pytest.raises(ConfigError, match="the two arms need the same grid"):
+        load_study(_write(tmp_path, text.replace('[300.0, 600.0] }', '[300.0] }', 1)))
