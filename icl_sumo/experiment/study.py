@@ -17,6 +17,7 @@ one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every
   differences over seeds, which cancel what a seed shares, such as the size of its common
   errors);
 - ``study.png``: each statistic against the study's x setting, with the intervals as bars;
+  ``study_paired.png`` the paired differences, around zero;
 - ``study.json``: what was run (the study file's text, its arms, seeds, overrides).
 
 The file::
@@ -356,7 +357,12 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
         if not ci.empty:
             from ..report.plots import plot_study
 
-            plot_study(ci[~ci["paired"].astype(bool)], study.x, list(study.metrics), out / "study.png", labels=study.labels,
+            paired_rows = ci["paired"].astype(bool)
+            if paired_rows.any():
+                plot_study(ci[paired_rows], study.x, _paired_metrics(study), out / "study_paired.png",
+                           title=f"{study.name}: paired differences, mean over seeds, bars = 95 % t-interval of the "
+                                 f"differences", zero_line=True)
+            plot_study(ci[~paired_rows], study.x, list(study.metrics), out / "study.png", labels=study.labels,
                        title=f"{study.name}: mean over seeds, bars = 95 % t-interval over seeds")
     except OSError as exc:
         raise write_error(out, exc) from exc
@@ -441,7 +447,8 @@ def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
     out = []
     if study.reference is not None:
         ref = rows[rows["mechanism"] == study.reference][[*keys, *metrics]]
-        d = rows[rows["mechanism"] != study.reference].merge(ref, on=keys, suffixes=("", "_ref"))
+        # raw minus the reference is the reduction the levels already show
+        d = rows[~rows["mechanism"].isin([study.reference, "raw"])].merge(ref, on=keys, suffixes=("", "_ref"))
         for m in metrics:
             d[m] = d[m] - d[f"{m}_ref"]
         d["mechanism"] = d["mechanism"] + f" - {study.reference}"

@@ -410,7 +410,16 @@ def _extent(x: np.ndarray, y: np.ndarray, margin_m: float) -> tuple[float, float
     return cx - hw, cx + hw, cy - hh, cy + hh
 
 
-def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=None, title: str = "") -> Path:
+def _axis_label(stat: str) -> str:
+    """``rmse_m`` -> ``rmse [m]``, ``reduction_pct`` -> ``reduction [%]`` (suffixes only)."""
+    for suffix, unit in (("_m", " [m]"), ("_pct", " [%]")):
+        if stat.endswith(suffix):
+            return stat[: -len(suffix)] + unit
+    return stat
+
+
+def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=None, title: str = "",
+               zero_line: bool = False) -> Path:
     """A study's statistics (one panel each) per arm and mechanism: mean over seeds with the
     95 % t-interval as bars (:func:`icl_sumo.experiment.sweep.seed_intervals`).
 
@@ -427,6 +436,8 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
     nrow = (n + ncol - 1) // ncol
     fig, axes = plt.subplots(nrow, ncol, figsize=(5.4 * ncol, 4.0 * nrow), dpi=110, squeeze=False)
     multi_arm = ci["arm"].nunique() > 1
+    colours = {m: f"C{k % 10}" for k, m in enumerate(dict.fromkeys(ci["mechanism"]))}
+    styles = {a: ("-", "--", ":", "-.")[k % 4] for k, a in enumerate(dict.fromkeys(ci["arm"]))}
     setting_cols = [c for c in ci.columns if c not in ("arm", "mechanism", "statistic", "mean", "ci_low", "ci_high",
                                                        "sd", "n_seeds", "interval")]
     for ax, stat in zip(axes.ravel(), stats_):
@@ -444,17 +455,19 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
         else:
             xs = pd.to_numeric(d[x_col], errors="coerce")
             lo_x, hi_x = (float(xs.min()), float(xs.max())) if xs.notna().any() else (0.0, 1.0)
-            arms_of = d.groupby("mechanism")["arm"].nunique()
-            for j, ((arm, mech), m) in enumerate(d.groupby(["arm", "mechanism"], sort=False)):
-                name = labels.get(mech, mech) + (f" ({arm})" if multi_arm and arms_of[mech] > 1 else "")
-                colour = f"C{j % 10}"
+            # the arms are named when some mechanism is drawn in more than one of them
+            tag = multi_arm and d.groupby("mechanism")["arm"].nunique().max() > 1
+            for (arm, mech), m in d.groupby(["arm", "mechanism"], sort=False):
+                name = labels.get(mech, mech) + (f" ({arm})" if tag else "")
+                colour = colours[mech]
+                style = styles[arm]
                 mx = pd.to_numeric(m[x_col], errors="coerce")
                 if mx.notna().any():
                     m = m.assign(_x=mx).sort_values("_x")
                     y = m["mean"].to_numpy(float)
                     err = np.vstack([y - m["ci_low"].to_numpy(float), m["ci_high"].to_numpy(float) - y])
                     ax.errorbar(m["_x"].to_numpy(float), y, yerr=np.nan_to_num(err), marker="o", capsize=3,
-                                label=name, color=colour)
+                                label=name, color=colour, ls=style)
                 else:  # an arm without the x setting: its value across the axis, its interval as a band
                     for _, r in m.iterrows():
                         ax.axhline(r["mean"], ls="--", lw=1.2, label=name, color=colour)
@@ -462,8 +475,10 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
                             ax.axhspan(r["ci_low"], r["ci_high"], color=colour, alpha=0.12)
             ax.set_xlim(lo_x - 0.05 * (hi_x - lo_x or 1), hi_x + 0.05 * (hi_x - lo_x or 1))
             ax.set_xlabel(x_col)
-        ax.set_ylabel(stat.replace("_m", " [m]").replace("_pct", " [%]"))
-        if (d["mean"] >= 0).all():  # a size (an error, a count, a share): no room below zero
+        ax.set_ylabel(_axis_label(stat))
+        if zero_line:
+            ax.axhline(0.0, color="black", lw=0.8)
+        elif (d["mean"] >= 0).all():  # a size (an error, a count, a share): no room below zero
             ax.set_ylim(bottom=0)
         ax.set_title(stat, fontsize=9)
         ax.grid(alpha=0.3)

@@ -210,12 +210,13 @@ def test_paired_differences_cancel_what_the_seeds_share(tmp_path):
     rows = []
     for arm, extra in (("cen", 0.0), ("other", 0.25)):
         for seed, offset in ((1, 0.0), (2, 3.0)):  # seed 2: everything 3 m larger
-            for mech, level in (("raw", 2.0), ("centralized", 1.0)):
+            for mech, level in (("raw", 2.0), ("centralized", 1.0), ("icl", 1.5)):
                 rows.append({"arm": arm, "dsrc.max_range_m": 300.0, "seed": seed, "mechanism": mech,
                              "rmse_m": level + offset + extra * (mech == "centralized")})
     d = paired_differences(study, pd.DataFrame(rows))
-    ref = d[d["mechanism"] == "raw - centralized"]
-    assert set(ref["arm"]) == {"cen", "other"} and np.allclose(ref[ref["arm"] == "cen"]["rmse_m"], 1.0)
+    ref = d[d["mechanism"].str.endswith(" - centralized")]
+    assert set(ref["mechanism"]) == {"icl - centralized"}  # raw's difference is the reduction the levels show
+    assert set(ref["arm"]) == {"cen", "other"} and np.allclose(ref[ref["arm"] == "cen"]["rmse_m"], 0.5)
     arms = d[d["arm"] == "cen - other"].set_index(["mechanism", "seed"])["rmse_m"]
     assert np.allclose(arms.loc["centralized"], -0.25) and np.allclose(arms.loc["raw"], 0.0)
     with pytest.raises(ConfigError, match="compare_arms must name two different arms"):
