@@ -8,10 +8,18 @@ scenarios as ``from synthetic import ...``.
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# A suite started in the background of a non-interactive shell (`cmd &`) inherits SIGINT
+# ignored (POSIX shells ignore it for asynchronous commands); Python then never raises
+# KeyboardInterrupt, in this process or in the runs it starts, and the Ctrl-C tests fail
+# for a reason that is not the tool's. Restore Python's handler for this process (its
+# children then start with SIGINT at its default and install their own).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
