@@ -346,6 +346,9 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
         ci = ci[ci["mechanism"].isin([*study.mechanisms, _CHANNEL])]
     ci = ci.assign(paired=False)
     paired = paired_differences(study, runs)
+    if study.mechanisms is not None and not paired.empty:  # the table's mechanisms, in both of its parts
+        base = paired["mechanism"].str.split(" - ", n=1).str[0]
+        paired = paired[base.isin(study.mechanisms)]
     if not paired.empty:
         ci = pd.concat([ci, seed_intervals(paired, keys, statistics=_paired_metrics(study)).assign(paired=True)],
                        ignore_index=True)
@@ -360,6 +363,7 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
             paired_rows = ci["paired"].astype(bool)
             if paired_rows.any():
                 plot_study(ci[paired_rows], study.x, _paired_metrics(study), out / "study_paired.png",
+                           labels=paired_labels(study, ci[paired_rows]["mechanism"]),
                            title=f"{study.name}: paired differences, mean over seeds, bars = 95 % t-interval of the "
                                  f"differences", zero_line=True)
             plot_study(ci[~paired_rows], study.x, list(study.metrics), out / "study.png", labels=study.labels,
@@ -395,7 +399,8 @@ def channel_statistics(run_dir: Path, host: str | None) -> dict:
                         dtype={"vehicle_id": str})
     row["connected_mean"] = round(float(table.groupby("t_s").size().mean()), 2) if len(table) else np.nan
     if host is not None:
-        near = neighbours_within(table, host, (cfg.get("effective_range_m", np.nan), cfg.get("max_range_m", np.nan)))
+        ranges = (cfg.get("effective_range_m", np.nan), cfg.get("max_range_m", np.nan))
+        near = neighbours_within(table, host, ranges) if np.isfinite(ranges).all() else [np.nan, np.nan]
         row["host_within_er"], row["host_within_mr"] = (round(v, 2) for v in near)
     return row
 
@@ -414,8 +419,9 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
             t = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
             if study.host is not None:
                 t = t.merge(_host_row(s, study.host), on="mechanism", how="left")
-            t = pd.concat([t, pd.DataFrame([{"mechanism": _CHANNEL, **channel_statistics(run_dir, study.host)}])],
-                          ignore_index=True)
+            if set(study.metrics) & set(CHANNEL_STATISTICS):  # they read the run's vehicles.csv
+                t = pd.concat([t, pd.DataFrame([{"mechanism": _CHANNEL, **channel_statistics(run_dir, study.host)}])],
+                              ignore_index=True)
             cell = dict(pt.settings)
             t.insert(0, "seed", pt.seed)
             for k in reversed(keys):
@@ -426,6 +432,16 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=["arm", *(_column(k) for k in keys), "seed", "mechanism", *study.metrics])
     return pd.concat(rows, ignore_index=True)
+
+
+def paired_labels(study: Study, names) -> dict[str, str]:
+    """Labels of the paired rows' mechanisms (``"<m> - <reference>"`` or ``"<m>"``) from the
+    study's labels."""
+    out = {}
+    for name in set(names):
+        parts = str(name).split(" - ", 1)
+        out[name] = " - ".join(study.labels.get(p, p) for p in parts)
+    return out
 
 
 def _paired_metrics(study: Study) -> list[str]:
@@ -485,7 +501,8 @@ def study_markdown(study: Study, ci: pd.DataFrame) -> str:
     if paired.any():
         parts.append("\nPaired differences (the same runs: a mechanism minus the reference, or one arm minus the "
                      "other, per seed; negative = smaller):\n\n")
-        parts.append(stats_markdown(ci[paired], keys, statistics=mech))
+        parts.append(stats_markdown(ci[paired], keys, statistics=mech,
+                                    labels=paired_labels(study, ci[paired]["mechanism"])))
     if chan:
         parts.append("\nPer run (the channel and the host's neighbourhood):\n\n")
         parts.append(stats_markdown(levels[levels["mechanism"] == _CHANNEL], keys, statistics=chan))

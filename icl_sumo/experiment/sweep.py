@@ -22,6 +22,7 @@ penetration rate (mean and spread over seeds; dashed: the paired panel).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import os
@@ -143,6 +144,8 @@ def parse_floats(text: str, what: str) -> list[float]:
 
 
 _INT = re.compile(r"[0-9]+")
+#: the most numbers one range of ``parse_ints`` may list (a typo such as 1-999999999 is an error)
+MAX_RANGE = 100_000
 
 
 def parse_ints(text: str, what: str) -> list[int]:
@@ -157,6 +160,9 @@ def parse_ints(text: str, what: str) -> list[int]:
             a, b = int(lo), int(hi)
             if b < a:
                 raise ConfigError(f"{what} {text!r}: the range {item} runs backwards; write it low-high, e.g. 1-10")
+            if b - a >= MAX_RANGE:
+                raise ConfigError(f"{what} {text!r}: the range {item} has {b - a + 1} numbers; at most {MAX_RANGE} "
+                                  f"in one range; give fewer")
             out.extend(range(a, b + 1))
         elif _INT.fullmatch(item.removeprefix("-")):  # a negative seed: the scenario says what is allowed
             out.append(int(item))
@@ -165,7 +171,8 @@ def parse_ints(text: str, what: str) -> list[int]:
                               f"e.g. 1,2,3 or 1-10")
     if not out:
         raise ConfigError(f"{what} {text!r} lists no number; give e.g. 1,2,3 or 1-10")
-    twice = next((v for k, v in enumerate(out) if v in out[:k]), None)
+    seen: set[int] = set()
+    twice = next((v for v in out if v in seen or seen.add(v)), None)
     if twice is not None:
         raise ConfigError(f"{what} {text!r} lists {twice} twice; give each once")
     return out
@@ -226,14 +233,26 @@ def resolved_settings(scenario: Scenario) -> dict[str, Any]:
 
 def settings_diff(run_dir: Path, wanted: Mapping[str, Any]) -> list[str]:
     """What differs between the settings a run was made with (its ``config.toml``) and
-    ``wanted`` (:func:`resolved_settings`), one ``key: there -> requested`` text per key."""
+    ``wanted`` (:func:`resolved_settings`), one ``key: there -> requested`` text per key.
+
+    A key the run's ``config.toml`` lacks because the setting was added to the tool after
+    the run counts as equal when its requested value is the setting's default (the run was
+    made with what that default does)."""
     try:
         found = _flat(tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8")))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return ["config.toml missing or unreadable"]
+    defaults = _defaults()
     keys = sorted(set(found) | set(wanted))
     return [f"{k}: {found.get(k, '(unset)')!r} there, {wanted.get(k, '(unset)')!r} requested"
-            for k in keys if found.get(k) != wanted.get(k)]
+            for k in keys if found.get(k) != wanted.get(k)
+            and not (k not in found and k in defaults and wanted.get(k) == defaults[k])]
+
+
+@functools.cache
+def _defaults() -> dict[str, Any]:
+    """Every setting's default, flat (``section.key -> value``), as a config.toml holds it."""
+    return resolved_settings(Scenario())
 
 
 def check_sweep_dir(out_dir: Path) -> None:

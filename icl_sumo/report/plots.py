@@ -439,11 +439,12 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
     colours = {m: f"C{k % 10}" for k, m in enumerate(dict.fromkeys(ci["mechanism"]))}
     styles = {a: ("-", "--", ":", "-.")[k % 4] for k, a in enumerate(dict.fromkeys(ci["arm"]))}
     setting_cols = [c for c in ci.columns if c not in ("arm", "mechanism", "statistic", "mean", "ci_low", "ci_high",
-                                                       "sd", "n_seeds", "interval")]
+                                                       "sd", "n_seeds", "interval", "paired")]
     for ax, stat in zip(axes.ravel(), stats_):
         d = ci[ci["statistic"] == stat]
         if x_col is None:
-            cells = d[["arm", *setting_cols]].astype(str).agg(", ".join, axis=1)
+            cells = d[["arm", *setting_cols]].apply(
+                lambda r: ", ".join(str(v) for v in r if not (isinstance(v, float) and np.isnan(v))), axis=1)
             order = list(dict.fromkeys(cells))
             groups = list(d.assign(_cell=cells).groupby("mechanism", sort=False))
             for j, (mech, m) in enumerate(groups):
@@ -457,8 +458,12 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
             lo_x, hi_x = (float(xs.min()), float(xs.max())) if xs.notna().any() else (0.0, 1.0)
             # the arms are named when some mechanism is drawn in more than one of them
             tag = multi_arm and d.groupby("mechanism")["arm"].nunique().max() > 1
-            for (arm, mech), m in d.groupby(["arm", "mechanism"], sort=False):
-                name = labels.get(mech, mech) + (f" ({arm})" if tag else "")
+            others = [c for c in setting_cols if c != x_col]  # one line per cell of the other settings
+            for key, m in d.groupby(["arm", "mechanism", *others], sort=False, dropna=False):
+                arm, mech, rest = key[0], key[1], key[2:]
+                rest_text = ", ".join(f"{c} {v}" for c, v in zip(others, rest)
+                                      if not (isinstance(v, float) and np.isnan(v)))
+                name = labels.get(mech, mech) + (f" ({arm})" if tag else "") + (f" [{rest_text}]" if rest_text else "")
                 colour = colours[mech]
                 style = styles[arm]
                 mx = pd.to_numeric(m[x_col], errors="coerce")

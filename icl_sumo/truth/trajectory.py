@@ -10,6 +10,8 @@ clockwise). :func:`read_trip` reads one trip (sorted by time, repeated times dro
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,8 +65,9 @@ def read_trip(path: str | Path, trip_id: int, *, setting: str = "host.trajectory
     if trips.empty:
         ids = ", ".join(str(int(v)) for v in sorted(table["FileId"].unique()))
         raise ConfigError(f"host.trip_id = {trip_id} is not a trip of {path.name}; its trips (FileId) are: {ids}")
-    trips = trips.sort_values("GenTime", kind="stable").drop_duplicates("GenTime", keep="first")
+    # unusable messages first, so that a damaged duplicate cannot stand in for a good one
     trips = trips.dropna(subset=list(BSM_COLUMNS))
+    trips = trips.sort_values("GenTime", kind="stable").drop_duplicates("GenTime", keep="first")
     if len(trips) < 2:
         raise DataError(f"{setting}: trip {trip_id} of {path.name} has fewer than two usable messages")
     gen_us = trips["GenTime"].to_numpy(np.int64)
@@ -95,13 +98,18 @@ class Track:
     def duration_s(self) -> float:
         return float(self.t_s[-1])
 
+    @functools.cached_property
+    def _heading_unwrapped_deg(self) -> np.ndarray:
+        """``heading_deg`` without its 360-degree jumps (computed once, used at every step)."""
+        return np.unwrap(self.heading_deg, period=360.0)
+
     def at(self, t_s: float) -> tuple[float, float, float, float]:
         """``(x_m, y_m, speed_mps, heading_deg)`` at trip time ``t_s`` (linear between
         messages; the heading along the shorter turn)."""
         x = float(np.interp(t_s, self.t_s, self.x_m))
         y = float(np.interp(t_s, self.t_s, self.y_m))
         v = float(np.interp(t_s, self.t_s, self.speed_mps))
-        h = float(np.interp(t_s, self.t_s, np.unwrap(self.heading_deg, period=360.0))) % 360.0
+        h = float(np.interp(t_s, self.t_s, self._heading_unwrapped_deg)) % 360.0
         return x, y, v, h
 
     def window(self, start_s: float, end_s: float = np.inf) -> np.ndarray:

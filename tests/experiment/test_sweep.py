@@ -114,3 +114,33 @@ def test_grid_values_keep_lists_whole():
     g = parse_grid(['estimation.mechanisms=["raw","icl"],["raw"]', "icl.rule=varmin,random", "dsrc.loss=true,false"])
     assert g == {"estimation.mechanisms": [["raw", "icl"], ["raw"]], "icl.rule": ["varmin", "random"],
                  "dsrc.loss": [True, False]}
+
+
+def test_a_setting_added_after_a_run_does_not_make_it_differ(tmp_path):
+    """A complete run from before a setting existed (its config.toml lacks the key) still
+    matches when that setting is requested at its default, and not otherwise."""
+    import tomli_w
+
+    from icl_sumo.experiment.sweep import resolved_settings, settings_diff
+    from icl_sumo.scenario import load_scenario
+
+    wanted = resolved_settings(load_scenario(CROSSROAD))
+    old = tomllib_loads_flat_minus(wanted, "host.")
+    (tmp_path / "config.toml").write_text(tomli_w.dumps(old))
+    assert settings_diff(tmp_path, wanted) == []
+    changed = dict(wanted, **{"host.start_s": 5.0})
+    assert settings_diff(tmp_path, changed) == ["host.start_s: '(unset)' there, 5.0 requested"]
+
+
+def tomllib_loads_flat_minus(flat: dict, prefix: str) -> dict:
+    """The nested settings of ``flat`` without the keys under ``prefix`` (an older config.toml)."""
+    nested: dict = {}
+    for key, value in flat.items():
+        if key.startswith(prefix):
+            continue
+        *path, last = key.split(".")
+        d = nested
+        for part in path:
+            d = d.setdefault(part, {})
+        d[last] = value
+    return nested
