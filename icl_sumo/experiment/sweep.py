@@ -481,9 +481,10 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
 
 
 def _column(key: str) -> str:
-    """The table column of a grid setting: ``penetration`` for the penetration rate (the
-    column of earlier sweeps), else the full key (``dsrc.max_range_m``)."""
-    return "penetration" if key == PENETRATION_KEY else key
+    """The table column of a grid setting (:func:`icl_sumo.report.plots.setting_column`)."""
+    from ..report.plots import setting_column
+
+    return setting_column(key)
 
 
 #: the per-seed statistics the interval table summarises

@@ -265,12 +265,18 @@ def run_figures(run_dir: Path, frame=None, net_path: Path | None = None) -> list
     return out
 
 
+def setting_column(key: str) -> str:
+    """The table column of a grid setting: ``penetration`` for ``traffic.penetration`` (the
+    column of the earliest sweeps), else the full key."""
+    return "penetration" if key == "traffic.penetration" else key
+
+
 def plot_grid(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m") -> Path:
     """A sweep's ``statistic`` per mechanism against the first grid setting (mean over
     seeds, bars: the 95 % t-interval over seeds, :func:`icl_sumo.experiment.sweep.seed_intervals`),
     one panel per combination of the other settings."""
     plt = _pyplot()
-    cols = ["penetration" if k == "traffic.penetration" else k for k in keys]
+    cols = [setting_column(k) for k in keys]
     d = ci[ci["statistic"] == statistic]
     x_col, rest = cols[0], cols[1:]
     panels = [((), d)] if not rest else list(d.groupby(rest, sort=True, dropna=False))
@@ -429,7 +435,7 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
     """
     plt = _pyplot()
     labels = labels or {}
-    x_col = None if x is None else ("penetration" if x == "traffic.penetration" else x)
+    x_col = None if x is None else setting_column(x)
     stats_ = [s for s in statistics if s in set(ci["statistic"])]
     n = max(1, len(stats_))
     ncol = min(n, 3)
