@@ -35,8 +35,21 @@ class EstimationConfig:
         doc="localization mechanisms to run side by side",
     )
     n_particles: int = param(200, lo=2, hi=100_000, doc="particles per RBPF")
+    # The prior of each satellite's common error. "budget": the receivers' error budget for
+    # that satellite now (broadcast accuracy, the Klobuchar delay at its elevation, a
+    # troposphere term; gnss.errors.common_sigma_m), which follows the time of day, the
+    # elevation and gnss.common_scale: 2.9 m RMS per satellite at 07:30 local time, 4.6 m
+    # at noon in this model. "fixed" (the default, the paper's form): prior_sigma_m for
+    # every satellite. A 3 m fixed prior instead of 5 m changed neither the errors nor the
+    # too-wide ellipses of crossroad4 (seeds 1-5: centralized 0.62 / 0.62 m, median NEES
+    # 0.16 / 0.18), so the default stays; the budget matters when common_scale changes.
+    prior: str = param(
+        "fixed", choices=("budget", "fixed"),
+        doc="prior of each satellite's common error: the receivers' error budget per satellite, or prior_sigma_m",
+    )
     prior_sigma_m: float = param(
-        5.0, lo=0.01, hi=100.0, doc="1-sigma prior of each satellite's common pseudo-range error [m]"
+        5.0, lo=0.01, hi=100.0,
+        doc="1-sigma prior of each satellite's common pseudo-range error [m] (prior = fixed, or no budget known)",
     )
     # The physical drift of the common errors (the GNSS model's Gauss-Markov processes,
     # measured as the RMS of their 0.5 s increments over 600 s, seeds 1-2, 11:30 and 12:20

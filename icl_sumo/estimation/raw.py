@@ -8,12 +8,25 @@ from .mechanism import MechanismEstimate, StepContext
 
 
 class RawMechanism:
-    """The vehicle's own receiver fix; no filter, no cooperation."""
+    """The vehicle's own receiver fix; no filter, no cooperation.
+
+    Its covariance is the receiver's own (the non-common errors it weighs its
+    pseudo-ranges by) plus, where the observation carries the receivers' error budget of
+    the common errors (:attr:`GnssObservation.common_sigma_m`), what that budget does to
+    the position: ``G diag(sigma^2) G^T`` with ``G`` the fix's bias-to-position map (the
+    UERE-style covariance a receiver reports). Without the budget, the common errors are
+    not in it (and its 95 % ellipse rarely holds the truth).
+    """
 
     name = "raw"
 
     def step(self, ctx: StepContext) -> MechanismEstimate:
         xy = np.asarray(ctx.inputs.fix.xy_m, float).reshape(-1, 2)
         v, s = len(xy), len(ctx.fix.prn)
+        cov = np.asarray(ctx.inputs.fix.cov_xy_m2, float)
+        budget = getattr(ctx.inputs.gnss, "common_sigma_m", None)
+        if budget is not None and s:
+            g = np.nan_to_num(np.asarray(ctx.fix.bias_to_xy, float))  # [V, 2, S]
+            cov = cov + (g * np.square(np.asarray(budget, float))[None, None, :]) @ np.swapaxes(g, 1, 2)
         return MechanismEstimate(xy[:, 0].copy(), xy[:, 1].copy(), np.full(v, np.nan), np.full((v, s), np.nan),
-                                 np.ones(v, int), cov_xy_m2=np.asarray(ctx.inputs.fix.cov_xy_m2, float))
+                                 np.ones(v, int), cov_xy_m2=cov)

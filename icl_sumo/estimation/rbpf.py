@@ -84,6 +84,9 @@ class FixInput:
         unknown) for the lane query; without it the direction is that of ``vel_mps`` when
         the vehicle is fast enough. The runner gives each vehicle the last direction it
         knew, so a car queued after driving keeps its direction.
+    prior_sigma_m: ``[S]`` optional 1-sigma prior of each satellite's common error (the
+        receivers' error budget, :attr:`GnssObservation.common_sigma_m`); None: the scalar
+        ``estimation.prior_sigma_m``.
     """
 
     prn: np.ndarray
@@ -95,6 +98,7 @@ class FixInput:
     vel_mps: np.ndarray | None = None
     vehicle_key: np.ndarray | None = None
     heading_deg: np.ndarray | None = None
+    prior_sigma_m: np.ndarray | None = None
 
     @property
     def keys(self) -> np.ndarray:
@@ -120,6 +124,7 @@ class FixInput:
             None if self.vel_mps is None else np.asarray(self.vel_mps)[idx],
             self.keys[idx],
             None if self.heading_deg is None else np.asarray(self.heading_deg)[idx],
+            self.prior_sigma_m,
         )
 
 
@@ -215,20 +220,21 @@ def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generat
     return out
 
 
-def condition_prior(bias_m: np.ndarray, prior_sigma_m: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def condition_prior(bias_m: np.ndarray, prior_sigma_m, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Turn prior draws into draws from prior x residual likelihood (a Gaussian).
 
-    ``bias_m[n, P, S]`` were drawn as ``prior_sigma * z`` (z standard normal); ``a[n, S,
-    S]`` and ``b[n, S]`` are the summed residual information ``sum_i A_i`` and ``sum_i
+    ``bias_m[n, P, S]`` were drawn as ``prior_sigma * z`` (z standard normal;
+    ``prior_sigma_m`` a scalar or ``[S]``); ``a[n, S, S]`` and ``b[n, S]`` are the summed residual information ``sum_i A_i`` and ``sum_i
     A_i nu_i`` of each filter's members. The posterior is ``N(mu, Sigma)`` with
-    ``Sigma^-1 = I / sigma^2 + a`` and ``mu = Sigma b``; returns ``mu + L z`` with ``L L^T =
+    ``Sigma^-1 = diag(1 / sigma^2) + a`` and ``mu = Sigma b``; returns ``mu + L z`` with ``L L^T =
     Sigma``. Used when a filter starts, so that its particles are spread only along the
     directions the pseudo-ranges cannot see (the ones the road constraints resolve),
     instead of collapsing onto one prior draw at the first residual update.
     """
-    z = np.asarray(bias_m, float) / prior_sigma_m
+    sig = np.broadcast_to(np.asarray(prior_sigma_m, float), np.shape(bias_m)[-1:])  # [S] (a scalar: the same for all)
+    z = np.asarray(bias_m, float) / sig
     s = z.shape[-1]
-    prec = np.asarray(a, float) + np.eye(s) / prior_sigma_m**2
+    prec = np.asarray(a, float) + np.eye(s) / np.square(sig)
     cov = np.linalg.inv(prec)
     cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
     mu = np.einsum("nst,nt->ns", cov, np.asarray(b, float))
@@ -236,12 +242,12 @@ def condition_prior(bias_m: np.ndarray, prior_sigma_m: float, a: np.ndarray, b: 
     return mu[:, None, :] + np.einsum("nst,npt->nps", chol, z)
 
 
-def condition_new_columns(bias_m: np.ndarray, new: np.ndarray, prior_sigma_m: float, a: np.ndarray,
+def condition_new_columns(bias_m: np.ndarray, new: np.ndarray, prior_sigma_m, a: np.ndarray,
                           b: np.ndarray) -> np.ndarray:
     """Redraw the columns ``new[S]`` of particles ``bias_m[n, P, S]`` (drawn as ``prior_sigma
     * z``) from their conditional given the particle's other columns ``o``: with the
     residual information of each filter's members summed, ``a[n, S, S]`` and ``b[n, S]``,
-    and the prior ``N(0, prior_sigma^2 I)``, the new columns are ``N(m, L^-1)`` with ``L =
+    and the prior ``N(0, diag(prior_sigma^2))`` (``prior_sigma_m``: a scalar or ``[S]``), the new columns are ``N(m, L^-1)`` with ``L =
     a_nn + I / sigma^2``, ``m = L^-1 (b_n - a_no C_o)``; returns ``m + chol(L^-1) z``
     (the same z: no new random numbers). Used when a satellite rises: the particles'
     positions then stay where the residuals put them instead of moving by a prior draw.
@@ -251,8 +257,9 @@ def condition_new_columns(bias_m: np.ndarray, new: np.ndarray, prior_sigma_m: fl
     if not n.any():
         return out
     o = ~n
-    z = out[..., n] / prior_sigma_m  # [n, P, N]
-    ann = a[:, n][:, :, n] + np.eye(int(n.sum())) / prior_sigma_m**2  # [n, N, N]
+    sig = np.broadcast_to(np.asarray(prior_sigma_m, float), n.shape)[n]  # [N] (a scalar: the same for all)
+    z = out[..., n] / sig  # [n, P, N]
+    ann = a[:, n][:, :, n] + np.eye(int(n.sum())) / np.square(sig)  # [n, N, N]
     ano = a[:, n][:, :, o]  # [n, N, O]
     cov = np.linalg.inv(ann)
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
@@ -411,6 +418,7 @@ class FastRbpfBank:
         self.n_particles = int(config.n_particles)
         self.keys: list[Hashable] = []
         self.prn = np.zeros(0, dtype=int)
+        self.prior_sigma_m = np.zeros(0)  # [S] the prior 1-sigma of each column's common error [m]
         self.bias_m = np.zeros((0, self.n_particles, 0))
         self.log_w = np.zeros((0, self.n_particles))
         self._index: dict[Hashable, int] = {}
@@ -440,11 +448,13 @@ class FastRbpfBank:
         """Row of filter ``key``, or -1 if the bank has no such filter."""
         return self._index.get(key, -1)
 
-    def set_satellites(self, prn: Sequence[int]) -> None:
+    def set_satellites(self, prn: Sequence[int], prior_sigma_m=None) -> None:
         """Make the particle columns the satellites ``prn`` (in that order).
 
-        Kept PRNs keep their columns; a new PRN's column is drawn from the prior
-        ``N(0, prior_sigma^2)`` for every filter and particle (one draw of shape
+        ``prior_sigma_m[S]``: each satellite's prior 1-sigma now (the receivers' error
+        budget, :attr:`FixInput.prior_sigma_m`); None (or a value that is not a positive
+        number): ``estimation.prior_sigma_m``. Kept PRNs keep their columns; a new PRN's
+        column is drawn from the prior ``N(0, prior_sigma^2)`` for every filter and particle (one draw of shape
         ``[F, P, n_new]``); PRNs no longer listed are dropped. At the next :meth:`update`
         whose fixes carry the residual terms, those draws become draws from the new
         satellite's conditional distribution given the particle's other columns
@@ -454,6 +464,7 @@ class FastRbpfBank:
         prn = np.asarray(prn, dtype=int).ravel()
         if len(np.unique(prn)) != len(prn):
             raise IclError(f"duplicate PRNs in the step's satellite list {prn.tolist()}; fix: pass each satellite once")
+        self.prior_sigma_m = self._prior_of(prn, prior_sigma_m)
         if np.array_equal(prn, self.prn):
             return
         src, new = align_columns(self.prn, prn)
@@ -464,11 +475,23 @@ class FastRbpfBank:
         if self._rise_wait.shape == (f, len(self.prn)):
             wait[:, ~new] = self._rise_wait[:, src[~new]]  # still waiting from an earlier rise
         if new.any():
-            out[:, :, new] = self.config.prior_sigma_m * self.rng.standard_normal((f, p, int(new.sum())))
+            out[:, :, new] = self.prior_sigma_m[new] * self.rng.standard_normal((f, p, int(new.sum())))
             wait[:, new] = True
         self._rise_wait = wait
         self.bias_m = out
         self.prn = prn
+
+    def _prior_of(self, prn: np.ndarray, prior_sigma_m) -> np.ndarray:
+        """``[S]`` the prior 1-sigma of satellites ``prn``: ``prior_sigma_m`` where it is a
+        positive number, else ``estimation.prior_sigma_m``."""
+        out = np.full(prn.size, float(self.config.prior_sigma_m))
+        if prior_sigma_m is not None:
+            given = np.asarray(prior_sigma_m, float).ravel()
+            if given.shape != prn.shape:
+                raise IclError(f"set_satellites: {given.size} prior sigmas for {prn.size} satellites; fix: one per satellite")
+            ok = np.isfinite(given) & (given > 0.0)
+            out[ok] = given[ok]
+        return out
 
     def set_filters(self, keys: Sequence[Hashable], parents: Sequence[int] | None = None) -> None:
         """Make the bank's filters ``keys`` (in that order).
@@ -496,7 +519,8 @@ class FastRbpfBank:
         log_w[old] = self.log_w[par[old]]
         n_new = int((~old).sum())
         if n_new:
-            bias[~old] = self.config.prior_sigma_m * self.rng.standard_normal((n_new, p, s))
+            sig = self.prior_sigma_m if self.prior_sigma_m.shape == (s,) else self.config.prior_sigma_m
+            bias[~old] = sig * self.rng.standard_normal((n_new, p, s))
             log_w[~old] = -np.log(p)
         fresh = np.zeros(len(keys), dtype=bool)
         fresh[old] = self._fresh[par[old]] if len(self._fresh) else False
@@ -636,7 +660,7 @@ class FastRbpfBank:
                 fresh = self._fresh[rows]
                 if fresh.any():  # new filters: draw from prior x residual likelihood instead
                     fr = rows[fresh]
-                    self.bias_m[fr] = condition_prior(self.bias_m[fr], cfg.prior_sigma_m, a_f[fresh], b_f[fresh])
+                    self.bias_m[fr] = condition_prior(self.bias_m[fr], self.prior_sigma_m, a_f[fresh], b_f[fresh])
                     self._rise_wait[fr] = False
                 # rows drawn from prior x residuals now (fresh, or a rising column) are not
                 # weighted by the same residuals again (a filter with a rising column skips
@@ -736,7 +760,7 @@ class FastRbpfBank:
         for j, cols in enumerate(patterns):  # usually one pattern: the satellites that rose together
             sel = idx[which == j]
             r = rows[sel]
-            self.bias_m[r] = condition_new_columns(self.bias_m[r], cols, self.config.prior_sigma_m, a_f[sel], b_f[sel])
+            self.bias_m[r] = condition_new_columns(self.bias_m[r], cols, self.prior_sigma_m, a_f[sel], b_f[sel])
             self._rise_wait[r] = False
             done[r] = True
         return done
@@ -934,7 +958,7 @@ class FastRbpfBank:
         predicted sets before this update's likelihoods (ICL).
         """
         cfg = self.config
-        self.set_satellites(fix.prn)
+        self.set_satellites(fix.prn, fix.prior_sigma_m)
         self.predict(dt_s)
         pf = np.asarray(pair_filter, dtype=int).ravel()
         pv = np.asarray(pair_vehicle, dtype=int).ravel()
@@ -1060,6 +1084,7 @@ def fix_input_from_receiver(
     valid=None,
     vehicle_key=None,
     heading_deg=None,
+    prior_sigma_m=None,
 ) -> FixInput:
     """A :class:`FixInput` from a :class:`icl_sumo.gnss.receiver.ReceiverFix`.
 
@@ -1068,7 +1093,8 @@ def fix_input_from_receiver(
     (one :func:`~icl_sumo.gnss.solution.kf_update` at the fix, used only for its
     ``innovation_m`` and ``h``), and ``A_i`` from :func:`residual_information`.
     Without them the fast filter uses the road likelihood only. ``vehicle_key[V]``,
-    ``heading_deg[V]``: :attr:`FixInput.vehicle_key`, :attr:`FixInput.heading_deg`.
+    ``heading_deg[V]``, ``prior_sigma_m[S]``: :attr:`FixInput.vehicle_key`,
+    :attr:`FixInput.heading_deg`, :attr:`FixInput.prior_sigma_m`.
     """
     xy = np.asarray(fix.xy_m, float)
     g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))
@@ -1076,7 +1102,7 @@ def fix_input_from_receiver(
     vel = None if vel is None else np.asarray(vel, float)
     if pr_m is None or sat_ecef_m is None or frame is None:
         return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, vel_mps=vel,
-                        vehicle_key=vehicle_key, heading_deg=heading_deg)
+                        vehicle_key=vehicle_key, heading_deg=heading_deg, prior_sigma_m=prior_sigma_m)
 
     pr = np.atleast_2d(np.asarray(pr_m, float))
     v, s = pr.shape
@@ -1090,5 +1116,6 @@ def fix_input_from_receiver(
     a = residual_information(up.h[..., [IX, IY, IB]], sig, ok)
     a[~good] = 0.0
     nu = np.where(ok & good[:, None], up.innovation_m, 0.0)
-    return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, a, nu, vel, vehicle_key, heading_deg)
+    return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, a, nu, vel, vehicle_key, heading_deg,
+                    prior_sigma_m)
 

@@ -116,7 +116,7 @@ class ExactRbpf:
         out = np.empty((p, len(prn)))
         out[:, ~new] = self.bias_m[:, src[~new]]
         if new.any():
-            out[:, new] = self.config.prior_sigma_m * self.rng.standard_normal((1, p, int(new.sum())))[0]
+            out[:, new] = self._prior[new] * self.rng.standard_normal((1, p, int(new.sum())))[0]
         self.bias_m = out
         self.prn = prn
 
@@ -156,17 +156,24 @@ class ExactRbpf:
         self.predict(t_s, prn)
         return self.update(vehicle_ids, pr_m, sat_ecef_m, sigma_m, valid)
 
-    def predict(self, t_s: float, prn: Sequence[int]) -> None:
+    def predict(self, t_s: float, prn: Sequence[int], prior_sigma_m=None) -> None:
         """The satellites of ``t_s`` (a new one's column from the prior), and the common
-        errors predicted to ``t_s``; on the first call the particles are drawn from the prior."""
+        errors predicted to ``t_s``; on the first call the particles are drawn from the prior.
+        ``prior_sigma_m[S]``: each satellite's prior 1-sigma (None: ``estimation.prior_sigma_m``;
+        as :meth:`FastRbpfBank.set_satellites`)."""
         cfg = self.config
         prn = np.asarray(prn, dtype=int).ravel()
         p = self.n_particles
+        self._prior = np.full(prn.size, float(cfg.prior_sigma_m))
+        if prior_sigma_m is not None:
+            given = np.asarray(prior_sigma_m, float).ravel()
+            ok = np.isfinite(given) & (given > 0.0)
+            self._prior[ok] = given[ok]
         # satellites, then (first step) the prior: same order as the fast bank
         self._set_satellites(prn)
         self._first = self.bias_m is None
         if self._first:
-            self.bias_m = cfg.prior_sigma_m * self.rng.standard_normal((1, p, len(prn)))[0]
+            self.bias_m = self._prior * self.rng.standard_normal((1, p, len(prn)))[0]
         self._dt = 0.0 if self._t_s is None else float(t_s) - self._t_s
         self._t_s = float(t_s)
         self.bias_m = predict_bias(self.bias_m, self._dt, cfg, self.rng)
@@ -236,7 +243,7 @@ class ExactRbpf:
             fi = fix_input_from_receiver(wls, prn, pr_m=pr, sat_ecef_m=sat_ecef_m, frame=self.frame, sigma_m=sig, valid=ok)
             a = fi.resid_a.sum(axis=0)
             b = np.einsum("vst,vt->s", fi.resid_a, fi.resid_nu_m)
-            self.bias_m = condition_prior(self.bias_m[None], cfg.prior_sigma_m, a[None], b[None])[0]
+            self.bias_m = condition_prior(self.bias_m[None], self._prior, a[None], b[None])[0]
 
         # members: keep (predict + update) or start
         old = {k: j for j, k in enumerate(self.members)}

@@ -212,6 +212,7 @@ class MechanismRunner:
             valid=obs.valid,
             vehicle_key=self._vehicle_keys(inputs.vehicle_ids),
             heading_deg=self._headings(float(inputs.t_s), inputs.vehicle_ids, getattr(inputs.fix, "vel_mps", None)),
+            prior_sigma_m=obs.common_sigma_m if cfg.prior == "budget" else None,
         )
         if update:
             self._last_prn = set(inputs.prn.tolist())

@@ -334,7 +334,11 @@ class RunRecorder:
         block["hdop"] = fix.hdop
         block["n_heard"] = np.array([self._heard.get(v, 0) for v in snap.vehicle_id.tolist()], dtype=int)
         block.update(error_block("raw", fix.xy_m, snap))
-        block["raw_nees"] = nees(np.asarray(fix.xy_m, float), fix.cov_xy_m2, snap)
+        # raw's covariance is the raw mechanism's (the receiver's plus the common errors'
+        # budget, when the run has one), else the receiver's own
+        raw = estimates.get("raw") if hasattr(estimates, "get") else None
+        raw_cov = raw.cov_xy_m2 if raw is not None and raw.cov_xy_m2 is not None else fix.cov_xy_m2
+        block["raw_nees"] = nees(np.asarray(fix.xy_m, float), raw_cov, snap)
         rows = []
         for mech in self.mechanisms:
             e = estimates[mech]

@@ -78,6 +78,24 @@ def klobuchar_delay_m(alpha, beta, lat_deg: float, lon_deg: float, el_deg, az_de
     return delay_s * C_MPS
 
 
+def common_sigma_m(cfg: GnssConfig, el_deg, klobuchar_m) -> np.ndarray:
+    """The 1-sigma of each satellite's common error that a receiver assumes from its error
+    budget, ``[S]`` [m]: ``common_scale * sqrt(sat_clock_orbit_sigma^2 + (iono_residual_fraction *
+    I_klob)^2 + (tropo_zenith_sigma * m(el))^2)``, the stationary spread of the model above.
+
+    Everything in it is what a receiver knows: the broadcast signal-in-space accuracy
+    (URA), the Klobuchar delay of the broadcast coefficients at its elevation and azimuth,
+    and a troposphere budget (the same structure as the airborne UERE models, e.g. RTCA
+    DO-229 Appendix J, with this model's own figures: a filter told them is the matched
+    filter, whose consistency can be measured). ``el_deg[S]``, ``klobuchar_m[S]``.
+    """
+    if cfg.zero_noise:
+        return np.zeros(np.shape(el_deg))
+    iono = cfg.iono_residual_fraction * np.asarray(klobuchar_m, float)
+    trop = cfg.tropo_zenith_sigma_m * tropo_mapping(el_deg)
+    return cfg.common_scale * np.sqrt(cfg.sat_clock_orbit_sigma_m**2 + iono**2 + trop**2)
+
+
 class CommonErrorModel:
     """Common (satellite) errors, keyed by PRN, evolving with time.
 

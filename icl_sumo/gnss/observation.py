@@ -20,7 +20,10 @@ class GnssObservation:
     ``t_s`` simulated time, ``t_gps_s`` GPS time [s]; ``prn[S]``; ``sat_ecef_m[S,3]``
     satellite positions from the broadcast ephemeris (ECEF at reception); ``pr_m[V,S]``
     pseudo-ranges, satellite clock corrected [m]; ``valid[V,S]`` tracked; ``sigma_m[V,S]``
-    the non-common 1-sigma a receiver assumes for its weights [m].
+    the non-common 1-sigma a receiver assumes for its weights [m]; ``common_sigma_m[S]``
+    (optional) the 1-sigma of each satellite's common error in the receivers' error budget
+    (:func:`icl_sumo.gnss.errors.common_sigma_m`: broadcast accuracy, Klobuchar, troposphere)
+    [m], None when unknown.
     """
 
     t_s: float
@@ -30,6 +33,7 @@ class GnssObservation:
     pr_m: np.ndarray
     valid: np.ndarray
     sigma_m: np.ndarray
+    common_sigma_m: np.ndarray | None = None
 
     @property
     def n_vehicles(self) -> int:
@@ -39,4 +43,5 @@ class GnssObservation:
         """The observations of vehicles ``idx`` (same satellites)."""
         i = np.asarray(idx, int)
         return GnssObservation(self.t_s, self.t_gps_s, self.prn, self.sat_ecef_m,
-                               np.asarray(self.pr_m)[i], np.asarray(self.valid)[i], np.asarray(self.sigma_m)[i])
+                               np.asarray(self.pr_m)[i], np.asarray(self.valid)[i], np.asarray(self.sigma_m)[i],
+                               self.common_sigma_m)

@@ -1,0 +1,114 @@
+"""The common errors' error budget: the spread of the GNSS model itself, raw's covariance
+from it, and the filters' per-satellite prior when ``estimation.prior = "budget"``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icl_sumo.errors import IclError
+from icl_sumo.estimation.mechanism import StepContext
+from icl_sumo.estimation.raw import RawMechanism
+from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
+from icl_sumo.estimation.runner import MechanismRunner
+from icl_sumo.gnss.config import GnssConfig
+from icl_sumo.gnss.errors import common_sigma_m
+from icl_sumo.gnss.simulator import GnssSimulator, raw_fixes
+from icl_sumo.network.geo import GeoFrame
+from synthetic import estimation_config, estimator_input, make_scenario, receiver_fixes, road_lanes
+
+
+def _epochs(cfg: GnssConfig, seeds, times_s):
+    frame = GeoFrame.ann_arbor()
+    for seed in seeds:
+        sim = GnssSimulator(cfg, frame, np.random.SeedSequence(seed))
+        for t in times_s:
+            yield sim, sim.epoch(float(t), ["a", "b"], [0.0, 800.0], [0.0, -500.0])
+
+
+@pytest.mark.parametrize("utc, scale", [("2015-10-07T11:30:00Z", 1.0), ("2015-10-07T16:00:00Z", 1.0),
+                                        ("2015-10-07T11:30:00Z", 2.5)])
+def test_the_budget_is_the_spread_of_the_common_errors(utc, scale):
+    """Each satellite's common error divided by its budget sigma has unit variance (pooled
+    over satellites, times of day and seeds): the budget is the model's own spread, and
+    it follows the time of day (the ionosphere at noon) and gnss.common_scale."""
+    cfg = GnssConfig(start_utc=utc, common_scale=scale)
+    z, sig = [], []
+    for _, ep in _epochs(cfg, range(1, 121), [0.0]):  # independent draws: one epoch per seed
+        z.append(ep.truth.common_m / ep.observed.common_sigma_m)
+        sig.append(ep.observed.common_sigma_m)
+    z = np.concatenate(z)
+    assert z.size > 800
+    assert np.var(z) == pytest.approx(1.0, abs=0.15)  # ~1,200 draws, half of them nearly shared per seed (troposphere)
+    print(utc, scale, "budget RMS per satellite", float(np.sqrt(np.mean(np.square(np.concatenate(sig))))))
+
+
+def test_the_budget_is_zero_without_noise_and_grows_at_low_elevation():
+    cfg = GnssConfig()
+    el = np.array([80.0, 30.0, 10.0])
+    klob = np.array([1.0, 1.8, 3.0])
+    s = common_sigma_m(cfg, el, klob)
+    assert np.all(np.diff(s) > 0)
+    assert s[0] == pytest.approx(np.sqrt(1.5**2 + 1.0**2 + (0.2 * 1.001 / np.sqrt(0.002001 + np.sin(np.radians(80.0))**2))**2))
+    assert np.all(common_sigma_m(GnssConfig(zero_noise=True), el, klob) == 0.0)
+
+
+def test_raws_covariance_holds_the_common_errors_and_its_ellipse_the_truth():
+    """Raw's 95 % ellipse (the receiver's own covariance plus the budget mapped to the
+    position) holds the true fix about 95 % of the time; the receiver's covariance alone,
+    which leaves the common errors out, almost never."""
+    cfg = GnssConfig()
+    frame = GeoFrame.ann_arbor()
+    inside, inside_rx = [], []
+    for seed in range(1, 7):
+        sim = GnssSimulator(cfg, frame, np.random.SeedSequence(seed))
+        bank = sim.receiver_bank()
+        ids = [f"v{i}" for i in range(5)]
+        x, y = np.linspace(-1500.0, 1500.0, 5), np.linspace(900.0, -900.0, 5)
+        for k, t in enumerate(np.arange(0.1, 90.0, 0.1)):
+            ep = sim.epoch(float(t), ids, x, y)
+            fix = raw_fixes(bank, ep.observed, ids)
+            if k < 300 or k % 10:
+                continue  # after the receivers settled, every second
+            inputs = type("Inputs", (), {"fix": fix, "gnss": ep.observed})()
+            est = RawMechanism().step(StepContext(inputs, fix_input_from_receiver(fix, ep.observed.prn), True))
+            e = np.stack([est.x_m - x, est.y_m - y], axis=1)
+            nees = np.einsum("vi,vij,vj->v", e, np.linalg.inv(est.cov_xy_m2), e)
+            nees_rx = np.einsum("vi,vij,vj->v", e, np.linalg.inv(np.asarray(fix.cov_xy_m2)), e)
+            inside.append(nees <= 5.991)
+            inside_rx.append(nees_rx <= 5.991)
+    share, share_rx = float(np.mean(inside)), float(np.mean(inside_rx))
+    print("raw inside 95 %:", share, "receiver's own covariance:", share_rx)
+    assert 0.85 <= share <= 0.995
+    assert share_rx < 0.2
+
+
+def test_the_bank_draws_each_satellite_from_its_own_prior(grid_lane_map):
+    bank = FastRbpfBank(estimation_config(n_particles=4000), grid_lane_map, np.random.default_rng(0))
+    bank.set_satellites([3, 7, 9], prior_sigma_m=[1.0, 4.0, np.nan])  # NaN: the setting (5 m)
+    bank.set_filters(["a"])
+    assert np.std(bank.bias_m[0], axis=0) == pytest.approx([1.0, 4.0, 5.0], rel=0.05)
+    bank.set_satellites([3, 7, 9, 12], prior_sigma_m=[1.0, 4.0, 2.0, 0.5])  # a rising satellite
+    assert np.std(bank.bias_m[0, :, 3]) == pytest.approx(0.5, rel=0.05)
+    assert np.std(bank.bias_m[0, :, 2]) == pytest.approx(5.0, rel=0.05)  # kept columns keep their draws
+    with pytest.raises(IclError, match="one per satellite"):
+        bank.set_satellites([3, 7], prior_sigma_m=[1.0, 2.0, 3.0])
+
+
+def test_the_runner_hands_the_budget_to_the_filters_only_when_asked(grid_lane_map):
+    ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
+    sc = make_scenario(grid_lane_map, np.r_[ew[[0, 3]], ns[[1, 4]]], n_epochs=3, seed=2)
+    fixes = receiver_fixes(sc)
+    budget = np.linspace(1.0, 3.0, len(sc.prn))
+    seen = {}
+    for prior in ("fixed", "budget"):
+        run = MechanismRunner(estimation_config(mechanisms=("raw", "centralized"), prior=prior), grid_lane_map,
+                              np.random.default_rng(1), frame=sc.frame)
+        inputs = estimator_input(sc, fixes[0], 0)
+        inputs = type(inputs)(inputs.t_s, inputs.vehicle_ids, type(inputs.gnss)(
+            *[getattr(inputs.gnss, f) for f in ("t_s", "t_gps_s", "prn", "sat_ecef_m", "pr_m", "valid", "sigma_m")],
+            budget), inputs.fix, inputs.links)
+        run.step(inputs)
+        seen[prior] = run.mechanisms["centralized"].filters.bank.prior_sigma_m.copy()
+    assert np.allclose(seen["fixed"], 5.0)
+    assert np.allclose(seen["budget"], budget)
