@@ -213,6 +213,11 @@ class IclConfig:
     varmin_tie_m2: float = param(
         0.01, lo=0.0, hi=100.0, doc="varmin: pull toward the max-degree weights that keeps the solution unique [m^2]"
     )
+    varmin_target: str = param(
+        "consensus", choices=("consensus", "neighbourhood"),
+        doc="varmin: the estimate each vehicle steers its fused one to: the network mean by average consensus, or "
+            "the mean of its neighbourhood's estimates now",
+    )
     varmin_form: str = param(
         "local", choices=("local", "network"),
         doc="varmin: each vehicle solves its own row (local) or one QP sees every vehicle (network; small studies)",

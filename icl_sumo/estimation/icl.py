@@ -121,6 +121,8 @@ class IclMechanism(DecentralizedMechanism):
         if self.rule == "random":
             return rules.random(graph, self.rng)
         target = self._consensus(graph, keys, estimate, known, prn)
+        if cfg.varmin_target == "neighbourhood":
+            target = self._neighbourhood_mean(graph, estimate)
         g = np.nan_to_num(np.asarray(fix_g, float))
         if cfg.varmin_form == "network":
             g_ref = g.mean(axis=0) if g.size else np.zeros((2, prn.size))
@@ -132,6 +134,14 @@ class IclMechanism(DecentralizedMechanism):
         self_w = np.where(known, w.self_w, md.self_w)
         link_w = np.where(known[graph.host], w.link_w, md.link_w)
         return rules.FusionWeights(self_w, link_w)
+
+    @staticmethod
+    def _neighbourhood_mean(graph: rules.FusionGraph, estimate: np.ndarray) -> np.ndarray:
+        """``[H, S]`` each host's mean of its own and its fusion neighbours' estimates (no
+        memory: what this update's packets say)."""
+        total = estimate.copy()
+        np.add.at(total, graph.host, estimate[graph.neighbour])
+        return total / (1.0 + graph.degree)[:, None]
 
     def _consensus(self, graph: rules.FusionGraph, keys: list, estimate: np.ndarray, known: np.ndarray,
                    prn: np.ndarray) -> np.ndarray:
