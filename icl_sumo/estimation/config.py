@@ -159,6 +159,14 @@ class EstimationConfig:
         doc="lower bound of the position std across the lane [m]: of the members' fix-error state with road "
         "conditioning, of the road likelihood without",
     )
+    # The map's own lateral error (OpenStreetMap centre lines, SUMO's lane offsets from
+    # them). 0 by default: SUMO's vehicles drive on the network's lanes, so in a simulated
+    # run the map is exact for them; a recorded trajectory (the Safety Pilot host) is not
+    # (scenarios/host_rush_hour sets it).
+    map_sigma_m: float = param(
+        0.0, lo=0.0, hi=50.0,
+        doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",
+    )
     use_heading: bool = param(
         True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"
     )

@@ -59,6 +59,7 @@ def road_settings(cfg) -> dict:
         floor=cfg.likelihood_floor,
         max_dist_m=cfg.match_max_dist_m,
         min_sigma_m=cfg.min_cross_sigma_m,
+        map_sigma_m=cfg.map_sigma_m,
         heading_min_speed_mps=cfg.heading_min_speed_mps,
         heading_tol_deg=cfg.heading_tol_deg,
         compiled=cfg.compiled_kernels,
@@ -168,6 +169,7 @@ def road_measurement(
     floor: float,
     max_dist_m: float | None = None,
     min_sigma_m: float = 0.1,
+    map_sigma_m: float = 0.0,
     vel_mps: np.ndarray | None = None,
     heading_min_speed_mps: float = 2.0,
     heading_tol_deg: float = 90.0,
@@ -204,6 +206,14 @@ def road_measurement(
     conditioned (it is not in any lane; its weight says so). Lanes are those of the
     vehicle's direction of travel when it is known (see above).
 
+    The map's own error: the lane's true centre line lies ``e ~ N(0, map_sigma_m^2)``
+    across from the map's, independent of the position. The lane then holds the position
+    when ``u = y - e`` lies within it, ``u ~ N(d, s^2 + map_sigma_m^2)``: the likelihood and
+    the truncated moments are those of ``u``, and since ``cov(y, u) = s^2`` the position
+    moves by ``P n (m_u - d) / s_u^2`` and its covariance by ``P n n^T P (v_u - s_u^2) /
+    s_u^4`` (the formulas above with ``s_u`` for ``s``: ``sigma_m`` and ``var_ratio`` are
+    those of ``u``). 0: the map is exact.
+
     ``compiled``: the lane scoring and the arithmetic after it in compiled loops
     (:mod:`.road_kernel`, :func:`icl_sumo.network.lane_kernels.score_groups`); False: the
     numpy form below, the reference (equal to rounding).
@@ -213,7 +223,7 @@ def road_measurement(
     heading = _direction(x.shape, vel_mps, heading_min_speed_mps, heading_deg)
     if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
-                                 min_sigma_m)
+                                 min_sigma_m, map_sigma_m)
     q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
@@ -221,6 +231,8 @@ def road_measurement(
     cov = np.asarray(cov_xy_m2, float)
     pn = np.einsum("...ij,...j->...i", cov, normal)  # P n
     s = cross_lane_sigma(cov, np.degrees(h), min_sigma_m)
+    if map_sigma_m > 0.0:
+        s = np.sqrt(s * s + map_sigma_m * map_sigma_m)
     s2 = s * s
     lateral = q.lateral_m
     d = np.nan_to_num(lateral)
@@ -234,7 +246,7 @@ def road_measurement(
 
 
 def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
-                      min_sigma_m: float) -> RoadMeasurement:
+                      min_sigma_m: float, map_sigma_m: float = 0.0) -> RoadMeasurement:
     """:func:`road_measurement` in compiled loops: the points of tight groups scored
     against their group's candidate lanes and measured in one pass
     (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
@@ -247,7 +259,7 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
     shift, normal = np.empty((n, 2)), np.empty((n, 2))
     lane = np.empty(n, dtype=np.int64)
     outs = (log_lik, shift, normal, ratio, sigma, gain, lane)
-    settings = (float(floor), float(min_sigma_m))
+    settings = (float(floor), float(min_sigma_m), float(map_sigma_m))
     if group is None or not hasattr(lane_map, "grouped_candidates"):
         q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m)
         flat = [np.ascontiguousarray(np.asarray(a, float).reshape(n)) for a in (q.lateral_m, q.heading_deg, q.width_m)]

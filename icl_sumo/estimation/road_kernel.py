@@ -51,15 +51,19 @@ def _gauss(a):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2):
+def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2, map2):
     """The measurement of one position: lane ``ln`` (-1: none), lateral offset ``d`` (0 if
     none), lane normal ``(nx, ny)``, lane width ``w``, covariance ``[[cxx, cxy], [cyx,
-    cyy]]``. Returns ``(log_lik, shift_x, shift_y, var_ratio, sigma, gain)``. Scalars in
-    and out: a call with arrays would count references per position."""
+    cyy]]``, the map's lateral error variance ``map2``. Returns ``(log_lik, shift_x,
+    shift_y, var_ratio, sigma, gain)``. Scalars in and out: a call with arrays would count
+    references per position."""
     c = -nx
     s_ = ny
     var = cxx * c * c - 2.0 * cxy * s_ * c + cyy * s_ * s_
-    s = math.sqrt(min2 if var <= min2 else var)  # a NaN variance stays NaN, as np.maximum keeps it
+    var = min2 if var <= min2 else var  # a NaN variance stays NaN, as np.maximum keeps it
+    if map2 > 0.0:
+        var = var + map2
+    s = math.sqrt(var)
     half = 0.5 * w
     ad = abs(d)
     z = _ndtr((half - ad) / s) - _ndtr((-half - ad) / s)
@@ -97,7 +101,7 @@ def _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma,
+def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma, map_sigma,
                log_lik, shift, normal, ratio, sigma, gain, lane_out):
     """The measurement from a lane query's fields, per position ``i`` (arrays ``[n]``):
     lane index (-1: none), signed lateral offset (NaN: none), lane heading [deg] (NaN:
@@ -105,6 +109,7 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
     inner]`` (``cov[R, 2, 2]``). Outputs as :class:`.mapmatch.RoadMeasurement` defines
     them (``lane_out``: the lane)."""
     min2 = min_sigma * min_sigma
+    map2 = map_sigma * map_sigma
     for i in range(lane.size):
         hd = heading[i]
         h = (0.0 if math.isnan(hd) else hd) * _DEG
@@ -115,13 +120,14 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         nx = -math.cos(h)
         ny = math.sin(h)
         t = _terms(lane[i], 0.0 if math.isnan(dd) else dd, nx, ny, 1.0 if math.isnan(w) else w,
-                   cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
+                   cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2)
         _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
-                   seg_width, lim, cov, inner, floor, min_sigma, log_lik, shift, normal, ratio, sigma, gain, lane_out):
+                   seg_width, lim, cov, inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma, gain,
+                   lane_out):
     """The lane query and the measurement in one pass: for each group ``j`` its points
     ``g0[j]:g1[j]`` of ``px, py`` (output rows ``dest``) against its candidate segments
     ``cand[c0[j]:c1[j]]`` (ascending: the lowest index wins exact ties), the nearest within
@@ -129,6 +135,7 @@ def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
     then :func:`road_terms`' measurement. Segment columns as
     :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`."""
     min2 = min_sigma * min_sigma
+    map2 = map_sigma * map_sigma
     for j in range(g0.size):
         a, b = c0[j], c1[j]
         for i in range(g0[j], g1[j]):
@@ -151,7 +158,7 @@ def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
                 nx = -1.0
                 ny = 0.0
                 w = 1.0
-            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2)
+            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2)
             _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 

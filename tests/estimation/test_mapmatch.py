@@ -25,8 +25,8 @@ def _clouds(lm, seed, n_veh=80, n_pts=60):
     return xy, cov, rng
 
 
-@pytest.mark.parametrize("per_particle", [False, True])
-def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_particle):
+@pytest.mark.parametrize("per_particle, map_sigma_m", [(False, 0.0), (True, 0.0), (False, 1.2)])
+def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_particle, map_sigma_m):
     lm = LaneMap.from_net(annarbor_net)
     xy, cov, rng = _clouds(lm, seed=2)
     v, p = xy.shape[:2]
@@ -35,7 +35,8 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
     else:  # one per vehicle, shared by its particles (the fast filter's)
         cov_b = cov[:, None]
     vel = rng.normal(0, 6, (v, 1, 2))
-    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, vel_mps=vel, group=np.arange(v)[:, None])
+    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, vel_mps=vel, group=np.arange(v)[:, None],
+              map_sigma_m=map_sigma_m)
     a = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **kw)
     b = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **kw)
     np.testing.assert_array_equal(b.lane, a.lane)
@@ -44,7 +45,7 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
         assert x.shape == y.shape, field
         np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=field)
     # without groups (the plain query) the same
-    flat = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3)
+    flat = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, map_sigma_m=map_sigma_m)
     c = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **flat)
     d = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **flat)
     np.testing.assert_array_equal(d.lane, c.lane)
@@ -53,6 +54,38 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
     floor = a.log_lik <= np.log(1e-3) + 1e-12
     assert floor.any() and (~floor).sum() > 0.3 * floor.size  # both kinds of positions are tested
     assert np.all(b.var_ratio[floor] == 1.0) and np.all(b.shift_m[floor] == 0.0)
+
+
+def test_a_map_error_widens_the_lane_and_conditions_the_position_as_monte_carlo_does(annarbor_net):
+    """The lane's true centre line ``e ~ N(0, map_sigma^2)`` across from the map's: the
+    likelihood, the conditioned mean and the conditioned variance across the lane of a
+    position ``y ~ N(d, s^2)`` given ``|y - e| <= w/2`` match a Monte Carlo of (y, e)."""
+    lm = LaneMap.from_net(annarbor_net)
+    seg = 100
+    a, b = lm.seg_a_m[seg], lm.seg_b_m[seg]
+    u = (b - a) / np.linalg.norm(b - a)
+    nrm = np.array([-u[1], u[0]])  # left of the lane direction
+    w = float(lm.width_m[lm.seg_lane[seg]])
+    p0 = 0.5 * (a + b) + 1.3 * nrm  # 1.3 m left of the centre line
+    cov = np.diag([0.8, 0.8])
+    s_map = 1.0
+    m0 = road_measurement(lm, [p0[0]], [p0[1]], cov, floor=1e-9, min_sigma_m=0.0, compiled=False)
+    m1 = road_measurement(lm, [p0[0]], [p0[1]], cov, floor=1e-9, min_sigma_m=0.0, map_sigma_m=s_map, compiled=False)
+    assert m1.lane[0] == m0.lane[0] == lm.seg_lane[seg]
+    assert m1.sigma_m[0] == pytest.approx(np.sqrt(0.8 + s_map**2))
+    rng = np.random.default_rng(0)
+    n = 2_000_000
+    y = 1.3 + np.sqrt(0.8) * rng.standard_normal(n)  # the lateral offset, left positive
+    e = s_map * rng.standard_normal(n)
+    keep = np.abs(y - e) <= 0.5 * w
+    assert np.exp(m1.log_lik[0]) == pytest.approx(keep.mean(), rel=0.01)
+    shift = -float(m1.shift_m[0] @ nrm)  # the position's mean moves by -shift (mu -= shift)
+    assert 1.3 - shift == pytest.approx(y[keep].mean(), abs=0.01)
+    var_y = 0.8 + 0.8**2 * (m1.var_ratio[0] - 1.0) / m1.sigma_m[0] ** 2  # the rbpf's covariance update
+    assert var_y == pytest.approx(y[keep].var(), rel=0.02)
+    # a map error makes the lane a weaker constraint: less of a shift, less of a shrink
+    assert abs(shift) < abs(float(m0.shift_m[0] @ nrm))
+    assert var_y > 0.8 + 0.8**2 * (m0.var_ratio[0] - 1.0) / m0.sigma_m[0] ** 2
 
 
 def test_truncated_moments_against_scipy():
