@@ -221,8 +221,11 @@ class IclConfig:
     varmin_tie_m2: float = param(
         0.01, lo=0.0, hi=100.0, doc="varmin: pull toward the max-degree weights that keeps the solution unique [m^2]"
     )
+    # neighbourhood by default: the consensus target drifts over minutes (lossy one-sided
+    # links are not doubly stochastic; estimation/icl.py); measured on crossroad4, ring4,
+    # the rush hour at 0.1 and 0.3 and the stationary networks (docs/results.md)
     varmin_target: str = param(
-        "consensus", choices=("consensus", "neighbourhood"),
+        "neighbourhood", choices=("consensus", "neighbourhood"),
         doc="varmin: the estimate each vehicle steers its fused one to: the network mean by average consensus, or "
             "the mean of its neighbourhood's estimates now",
     )

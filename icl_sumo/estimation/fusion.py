@@ -16,8 +16,9 @@ Rules (:data:`RULES`):
   paper names random weights but not their distribution; Dirichlet(1) is uniform on the
   simplex;
 - ``varmin``: the variance-minimisation rule. Vehicle ``i`` chooses its row on the simplex
-  so that its fused estimate lies as close as possible to the network's consensus mean
-  (which it learns by average consensus over the same links), measured in the position
+  so that its fused estimate lies as close as possible to a target ``z_i``: the mean of its
+  neighbourhood's estimates now (:func:`neighbourhood_mean`, the default) or the network's
+  mean learnt by average consensus over the same links (``icl.varmin_target``), measured in the position
   domain (its own bias-to-position map ``G_i`` applied to the common errors, the part map
   matching sees): ``min ||sum_j a_ij G_i c_j - G_i z_i||^2 + tie * ||a_i - a_md||^2`` with
   ``a_md`` the max-degree row; the small pull ``tie`` keeps the solution unique. Solved
@@ -135,8 +136,9 @@ def varmin(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, targe
     """The local variance-minimisation rule (module doc), one small QP per vehicle.
 
     ``g_host[n, 2, S]``: each vehicle's bias-to-position map; ``estimate_m[n, S]``: the
-    common-error estimates the packets carry; ``target_m[n, S]``: each vehicle's consensus
-    estimate of the network mean; ``tie`` [m^2]: the pull toward the max-degree row.
+    common-error estimates the packets carry; ``target_m[n, S]``: each vehicle's target
+    (:func:`neighbourhood_mean`, or its consensus estimate of the network mean); ``tie``
+    [m^2]: the pull toward the max-degree row.
     """
     md = max_degree(graph, neighbour_degree)
     self_w = md.self_w.copy()
@@ -190,6 +192,16 @@ def varmin_network(graph: FusionGraph, estimate_pos_m: np.ndarray, neighbour_deg
     sums = np.bincount(rows, weights=a, minlength=n)
     a = a / sums[rows]
     return FusionWeights(a[:n], a[n:])
+
+
+def neighbourhood_mean(graph: FusionGraph, estimate: np.ndarray) -> np.ndarray:
+    """``[n, S]`` each vehicle's mean of its own and its fusion neighbours' estimates
+    ``estimate[n, S]``: the varmin target without memory (``icl.varmin_target =
+    "neighbourhood"``), what this update's packets say."""
+    est = np.asarray(estimate, float)
+    total = est.copy()
+    np.add.at(total, np.asarray(graph.host, int), est[np.asarray(graph.neighbour, int)])
+    return total / (1.0 + graph.degree)[:, None]
 
 
 def particle_counts(self_w: np.ndarray, link_w: np.ndarray, host: np.ndarray, n_particles: int):

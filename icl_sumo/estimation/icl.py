@@ -24,11 +24,17 @@ particles as mixture components, not as repeated factors.
 A vehicle with no fusion neighbour keeps its set untouched: its filter is then exactly a
 decentralized one (same draws, to the bit, for the same generator).
 
-Consensus (varmin): each vehicle keeps ``z_i``, its estimate of the network's mean common
-error, by dynamic average consensus over the same links (Spanos, Olfati-Saber & Murray,
-2005): ``z_i <- sum_j w_ij z_j + (c_i - c_i')`` with Metropolis weights ``w`` over
-``{i} U N_i``, ``c_i`` its latest estimate and ``c_i'`` the one its previous ``z_i``
-included; a newcomer starts at ``z_i = c_i``. ``z_j`` travels in j's packet.
+The varmin target (``icl.varmin_target``): by default (``neighbourhood``) the mean of the
+estimates of ``{i} U N_i`` that this update's packets carry. With ``consensus`` each vehicle
+keeps ``z_i``, its estimate of the network's mean common error, by dynamic average
+consensus over the same links (Spanos, Olfati-Saber & Murray, 2005): ``z_i <- sum_j w_ij z_j
++ (c_i - c_i')`` with Metropolis weights ``w`` over ``{i} U N_i``, ``c_i`` its latest
+estimate and ``c_i'`` the one its previous ``z_i`` included; a newcomer starts at ``z_i =
+c_i``; ``z_j`` travels in j's packet. That recursion keeps the network mean only when the
+weights are doubly stochastic on a fixed graph; with lossy, one-sided links and vehicles
+that come and go, its errors add up and are never forgotten, and varmin steered every
+fused estimate after a drifting target (stationary N = 24, 300 s: error 0.52 m at 60 s,
+0.84 m at 300 s, coverage of the 95 % ellipse 0.87 at the end; docs/results.md).
 """
 
 from __future__ import annotations
@@ -120,9 +126,10 @@ class IclMechanism(DecentralizedMechanism):
             return rules.max_degree(graph, nb_deg)
         if self.rule == "random":
             return rules.random(graph, self.rng)
-        target = self._consensus(graph, keys, estimate, known, prn)
         if cfg.varmin_target == "neighbourhood":
-            target = self._neighbourhood_mean(graph, estimate)
+            target = rules.neighbourhood_mean(graph, estimate)
+        else:
+            target = self._consensus(graph, keys, estimate, known, prn)
         g = np.nan_to_num(np.asarray(fix_g, float))
         if cfg.varmin_form == "network":
             g_ref = g.mean(axis=0) if g.size else np.zeros((2, prn.size))
@@ -134,14 +141,6 @@ class IclMechanism(DecentralizedMechanism):
         self_w = np.where(known, w.self_w, md.self_w)
         link_w = np.where(known[graph.host], w.link_w, md.link_w)
         return rules.FusionWeights(self_w, link_w)
-
-    @staticmethod
-    def _neighbourhood_mean(graph: rules.FusionGraph, estimate: np.ndarray) -> np.ndarray:
-        """``[H, S]`` each host's mean of its own and its fusion neighbours' estimates (no
-        memory: what this update's packets say)."""
-        total = estimate.copy()
-        np.add.at(total, graph.host, estimate[graph.neighbour])
-        return total / (1.0 + graph.degree)[:, None]
 
     def _consensus(self, graph: rules.FusionGraph, keys: list, estimate: np.ndarray, known: np.ndarray,
                    prn: np.ndarray) -> np.ndarray:

@@ -108,6 +108,15 @@ def test_varmin_network_form_minimises_the_spread_it_is_asked_to():
         assert spread(net) <= spread(w) + 1e-9
 
 
+def test_the_neighbourhood_mean_is_the_mean_over_each_vehicle_and_its_neighbours():
+    g = _random_graph()
+    est = np.random.default_rng(3).normal(0, 2, (g.n, 4))
+    got = fusion.neighbourhood_mean(g, est)
+    for i in range(g.n):
+        members = np.r_[i, g.neighbour[g.host == i]]
+        np.testing.assert_allclose(got[i], est[members].mean(axis=0), rtol=1e-12)
+
+
 def test_particle_counts_sum_to_p_and_round_each_weight():
     g = _random_graph(15, 0.3, seed=8)
     w = fusion.random(g, np.random.default_rng(1))
