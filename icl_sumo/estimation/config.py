@@ -161,8 +161,11 @@ class EstimationConfig:
     )
     # The map's own lateral error (OpenStreetMap centre lines, SUMO's lane offsets from
     # them). 0 by default: SUMO's vehicles drive on the network's lanes, so in a simulated
-    # run the map is exact for them; a recorded trajectory (the Safety Pilot host) is not
-    # (scenarios/host_rush_hour sets it).
+    # run the map is exact for them; a recorded trajectory (the Safety Pilot host) is not.
+    # It applies to every vehicle (a filter cannot tell whose lane is off), and it is taken
+    # as new at every update, while a real map's error stays with its lane: repeated
+    # updates on one stretch of road then count it as if it averaged out. host_rush_hour
+    # leaves it at 0 (docs/results.md, "The map's own error": it helped the host only in part).
     map_sigma_m: float = param(
         0.0, lo=0.0, hi=50.0,
         doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",

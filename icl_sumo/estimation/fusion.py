@@ -197,7 +197,15 @@ def varmin_network(graph: FusionGraph, estimate_pos_m: np.ndarray, neighbour_deg
 def neighbourhood_mean(graph: FusionGraph, estimate: np.ndarray) -> np.ndarray:
     """``[n, S]`` each vehicle's mean of its own and its fusion neighbours' estimates
     ``estimate[n, S]``: the varmin target without memory (``icl.varmin_target =
-    "neighbourhood"``), what this update's packets say."""
+    "neighbourhood"``), what this update's packets say.
+
+    Equal weights over ``{i} U N_i`` reach this target exactly, so with it :func:`varmin`
+    returns, of the rows whose fused estimate (in i's position domain) is the
+    neighbourhood's mean, the one nearest the max-degree row: the equal weights themselves
+    for a vehicle with one or two neighbours (two position equations and the row sum fix
+    them), a max-degree row corrected to that mean for more. The variance-minimising
+    choice of the paper then reduces to this; what it brings over the consensus target is
+    that it cannot drift."""
     est = np.asarray(estimate, float)
     total = est.copy()
     np.add.at(total, np.asarray(graph.host, int), est[np.asarray(graph.neighbour, int)])

@@ -34,7 +34,9 @@ c_i``; ``z_j`` travels in j's packet. That recursion keeps the network mean only
 weights are doubly stochastic on a fixed graph; with lossy, one-sided links and vehicles
 that come and go, its errors add up and are never forgotten, and varmin steered every
 fused estimate after a drifting target (stationary N = 24, 300 s: error 0.52 m at 60 s,
-0.84 m at 300 s, coverage of the 95 % ellipse 0.87 at the end; docs/results.md).
+0.84 m at 300 s, coverage of the 95 % ellipse 0.87 at the end; docs/results.md). Equal
+weights reach the neighbourhood's mean exactly, so with that target varmin returns the
+row nearest the max-degree one that does (:func:`~.fusion.neighbourhood_mean`).
 """
 
 from __future__ import annotations

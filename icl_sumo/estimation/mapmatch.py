@@ -117,7 +117,9 @@ class RoadMeasurement:
     lane, Simon & Simon 2010); normal: ``[..., 2]`` the lane's unit normal (to the left);
     var_ratio: ``[...]`` the conditioned variance across the lane over the predictive one
     (1: no information, e.g. no lane within reach or a floored likelihood); sigma_m:
-    ``[...]`` the predictive standard deviation across the lane; gain_per_m: ``[...]`` ``(m -
+    ``[...]`` the predictive standard deviation across the lane (with a map error: of the
+    offset from the true centre line, ``sqrt(s^2 + map_sigma^2)``, and ``var_ratio`` is
+    that offset's; the update formulas stay the same); gain_per_m: ``[...]`` ``(m -
     d) / s^2``, so that a state ``X`` with covariance ``P`` and lateral row ``h`` moves by
     ``P h gain_per_m`` (``shift_m`` is that for the position alone); lane: ``[...]`` int the
     matched lane (-1: none within reach).

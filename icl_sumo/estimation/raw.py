@@ -7,6 +7,17 @@ import numpy as np
 from .mechanism import MechanismEstimate, StepContext
 
 
+def raw_covariance(cov_xy_m2, bias_to_xy, common_sigma_m=None) -> np.ndarray:
+    """``[V, 2, 2]`` the covariance of each vehicle's own fix: the receiver's ``cov_xy_m2[V,
+    2, 2]`` plus, with the common errors' budget ``common_sigma_m[S]``, ``G diag(sigma^2)
+    G^T`` (``bias_to_xy[V, 2, S]``, NaN columns: satellites a receiver does not use)."""
+    cov = np.asarray(cov_xy_m2, float)
+    if common_sigma_m is None or np.size(common_sigma_m) == 0:
+        return cov
+    g = np.nan_to_num(np.asarray(bias_to_xy, float))
+    return cov + (g * np.square(np.asarray(common_sigma_m, float))[None, None, :]) @ np.swapaxes(g, 1, 2)
+
+
 class RawMechanism:
     """The vehicle's own receiver fix; no filter, no cooperation.
 
@@ -23,10 +34,6 @@ class RawMechanism:
     def step(self, ctx: StepContext) -> MechanismEstimate:
         xy = np.asarray(ctx.inputs.fix.xy_m, float).reshape(-1, 2)
         v, s = len(xy), len(ctx.fix.prn)
-        cov = np.asarray(ctx.inputs.fix.cov_xy_m2, float)
-        budget = getattr(ctx.inputs.gnss, "common_sigma_m", None)
-        if budget is not None and s:
-            g = np.nan_to_num(np.asarray(ctx.fix.bias_to_xy, float))  # [V, 2, S]
-            cov = cov + (g * np.square(np.asarray(budget, float))[None, None, :]) @ np.swapaxes(g, 1, 2)
+        cov = raw_covariance(ctx.inputs.fix.cov_xy_m2, ctx.fix.bias_to_xy, getattr(ctx.inputs.gnss, "common_sigma_m", None))
         return MechanismEstimate(xy[:, 0].copy(), xy[:, 1].copy(), np.full(v, np.nan), np.full((v, s), np.nan),
                                  np.ones(v, int), cov_xy_m2=cov)

@@ -167,6 +167,8 @@ class ExactRbpf:
         self._prior = np.full(prn.size, float(cfg.prior_sigma_m))
         if prior_sigma_m is not None:
             given = np.asarray(prior_sigma_m, float).ravel()
+            if given.shape != prn.shape:
+                raise IclError(f"exact RBPF: {given.size} prior sigmas for {prn.size} satellites; fix: one per satellite")
             ok = np.isfinite(given) & (given > 0.0)
             self._prior[ok] = given[ok]
         # satellites, then (first step) the prior: same order as the fast bank

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import IclError
+from ..estimation.raw import raw_covariance
 from ..network.geo import GeoFrame
 from ..settings import umask
 from ..truth.snapshot import Snapshot
@@ -322,11 +323,13 @@ class RunRecorder:
         counts = links.heard_counts()
         self._heard = {vid: int(c) for vid, c in zip(snap.vehicle_id.tolist(), counts.tolist())}
 
-    def write(self, snap: Snapshot, fix, estimates: Mapping, truth=None, links=None) -> int:
+    def write(self, snap: Snapshot, fix, estimates: Mapping, truth=None, links=None, common_sigma_m=None) -> int:
         """Rows of the snapshot's vehicles: truth, own fix (``ReceiverFix``), each mechanism's
         estimate (``estimates[mech]``, a ``MechanismEstimate``); with the epoch's
-        ``GnssTruth`` also the agreement rows; ``links`` at a filter update. Returns the
-        rows written to vehicles.csv."""
+        ``GnssTruth`` also the agreement rows; ``links`` at a filter update. Raw's NEES takes
+        the fix's covariance with the common errors' budget ``common_sigma_m[S]`` (the
+        observation's; None: the receiver's own covariance). Returns the rows written to
+        vehicles.csv."""
         if links is not None:
             self.heard(snap, links)
         block = truth_block(snap, self.geo)
@@ -334,11 +337,9 @@ class RunRecorder:
         block["hdop"] = fix.hdop
         block["n_heard"] = np.array([self._heard.get(v, 0) for v in snap.vehicle_id.tolist()], dtype=int)
         block.update(error_block("raw", fix.xy_m, snap))
-        # raw's covariance is the raw mechanism's (the receiver's plus the common errors'
-        # budget, when the run has one), else the receiver's own
-        raw = estimates.get("raw") if hasattr(estimates, "get") else None
-        raw_cov = raw.cov_xy_m2 if raw is not None and raw.cov_xy_m2 is not None else fix.cov_xy_m2
-        block["raw_nees"] = nees(np.asarray(fix.xy_m, float), raw_cov, snap)
+        # raw's covariance as the raw mechanism reports it (whether or not estimators run)
+        block["raw_nees"] = nees(np.asarray(fix.xy_m, float),
+                                 raw_covariance(fix.cov_xy_m2, fix.bias_to_xy, common_sigma_m), snap)
         rows = []
         for mech in self.mechanisms:
             e = estimates[mech]

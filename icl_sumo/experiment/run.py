@@ -637,7 +637,8 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
                         estimates = parts.estimators.step(inputs_k).by_mechanism
                     clock.lap("estimation_s")
                     if k % every == 0:
-                        stats.rows += rec.write(snap, fix, estimates, epoch.truth, links)
+                        stats.rows += rec.write(snap, fix, estimates, epoch.truth, links,
+                                                common_sigma_m=epoch.observed.common_sigma_m)
                     elif links is not None:
                         rec.heard(snap, links)
                     clock.lap("record_s")
@@ -671,8 +672,9 @@ def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats:
             continue
         icl = mech.startswith("icl")
         rule = mech.split(":", 1)[1] if ":" in mech else scenario.icl.rule
-        sizes[mech] = packet_bytes(n_sats, p, pseudo_ranges=exact, particles=icl,
-                                   consensus=icl and rule == "varmin")["total"]
+        consensus = (icl and rule == "varmin" and scenario.icl.varmin_target == "consensus"
+                     and scenario.icl.varmin_form == "local")  # only then does z travel in the packets
+        sizes[mech] = packet_bytes(n_sats, p, pseudo_ranges=exact, particles=icl, consensus=consensus)["total"]
     return {
         "loss": scenario.dsrc.loss,
         "updates": st.updates,

@@ -81,7 +81,9 @@ def klobuchar_delay_m(alpha, beta, lat_deg: float, lon_deg: float, el_deg, az_de
 def common_sigma_m(cfg: GnssConfig, el_deg, klobuchar_m) -> np.ndarray:
     """The 1-sigma of each satellite's common error that a receiver assumes from its error
     budget, ``[S]`` [m]: ``common_scale * sqrt(sat_clock_orbit_sigma^2 + (iono_residual_fraction *
-    I_klob)^2 + (tropo_zenith_sigma * m(el))^2)``, the stationary spread of the model above.
+    I_klob)^2 + (tropo_zenith_sigma * m(el))^2)``, the stationary spread of the model above,
+    satellite by satellite (the budget is diagonal; the model's troposphere term is one
+    zenith process shared by all satellites, a small correlated part it leaves out).
 
     Everything in it is what a receiver knows: the broadcast signal-in-space accuracy
     (URA), the Klobuchar delay of the broadcast coefficients at its elevation and azimuth,

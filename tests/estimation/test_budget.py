@@ -8,8 +8,9 @@ import pytest
 
 from icl_sumo.errors import IclError
 from icl_sumo.estimation.mechanism import StepContext
-from icl_sumo.estimation.raw import RawMechanism
-from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
+from icl_sumo.estimation.raw import RawMechanism, raw_covariance
+from icl_sumo.estimation.rbpf import FastRbpfBank, condition_new_columns, condition_prior, fix_input_from_receiver
+from icl_sumo.estimation.rbpf_exact import ExactRbpf
 from icl_sumo.estimation.runner import MechanismRunner
 from icl_sumo.gnss.config import GnssConfig
 from icl_sumo.gnss.errors import common_sigma_m
@@ -112,3 +113,40 @@ def test_the_runner_hands_the_budget_to_the_filters_only_when_asked(grid_lane_ma
         seen[prior] = run.mechanisms["centralized"].filters.bank.prior_sigma_m.copy()
     assert np.allclose(seen["fixed"], 5.0)
     assert np.allclose(seen["budget"], budget)
+
+
+def test_raws_covariance_helper_skips_unused_satellites_and_needs_a_budget():
+    cov = np.tile(np.eye(2) * 0.1, (2, 1, 1))
+    g = np.zeros((2, 2, 3))
+    g[:, 0, 0], g[:, 1, 1] = 1.0, 2.0
+    g[1, :, 2] = np.nan  # vehicle 1 does not use satellite 3
+    g[0, :, 2] = 1.0
+    out = raw_covariance(cov, g, [1.0, 0.5, 2.0])
+    np.testing.assert_allclose(out[1], np.diag([0.1 + 1.0, 0.1 + 4.0 * 0.25]))
+    np.testing.assert_allclose(out[0], np.diag([0.1 + 1.0, 0.1 + 1.0]) + 4.0)
+    np.testing.assert_array_equal(raw_covariance(cov, g, None), cov)
+
+
+def test_conditioning_with_a_prior_per_satellite_is_the_gaussian_posterior():
+    """Prior N(0, diag(sigma^2)) times a diagonal residual information: each column's
+    posterior variance 1 / (1 / sigma^2 + a) and mean var * b; a rising column drawn from
+    its conditional the same way."""
+    sig = np.array([1.0, 3.0, 0.5])
+    z = np.random.default_rng(1).standard_normal((1, 200_000, 3))
+    a = np.diag([2.0, 0.1, 8.0])[None]
+    b = np.array([[1.0, -0.3, 2.0]])
+    post = condition_prior(sig * z, sig, a, b)[0]
+    var = 1.0 / (1.0 / sig**2 + np.diag(a[0]))
+    np.testing.assert_allclose(post.var(axis=0), var, rtol=0.02)
+    np.testing.assert_allclose(post.mean(axis=0), var * b[0], atol=0.01)
+    new = condition_new_columns(sig * z, np.array([False, True, False]), sig, a, b)[0]
+    np.testing.assert_array_equal(new[:, [0, 2]], (sig * z)[0][:, [0, 2]])  # the other columns stay
+    assert new[:, 1].var() == pytest.approx(var[1], rel=0.02)
+
+
+def test_the_exact_filter_refuses_a_prior_of_the_wrong_length(grid_lane_map):
+    flt = ExactRbpf(estimation_config(n_particles=8), grid_lane_map, GeoFrame.ann_arbor(), np.random.default_rng(0))
+    flt.predict(0.0, [1, 2, 3], prior_sigma_m=[1.0, 2.0, 3.0])
+    assert np.all(np.isfinite(flt.bias_m))
+    with pytest.raises(IclError, match="one per satellite"):
+        flt.predict(0.5, [1, 2, 3], prior_sigma_m=[1.0, 2.0])

@@ -104,3 +104,26 @@ def test_bank_fusion_draws_from_the_sources_before_the_update(grid_lane_map):
     assert np.allclose(np.exp(bank.log_w[0]), 0.1)
     with pytest.raises(Exception, match="sum to the particle count"):
         bank.fuse([1, 1], [1, 2], [3, 3])
+
+
+@pytest.mark.parametrize("target", ["consensus", "neighbourhood"])
+def test_varmin_steers_to_its_target(grid_lane_map, target):
+    """With the neighbourhood target the fused estimate is the neighbourhood's mean (a
+    one-way ring: one neighbour, so equal weights) and no consensus state is kept; with
+    the consensus target each vehicle keeps its z."""
+    from icl_sumo.estimation.config import IclConfig as Cfg
+
+    sc, fixes = _ring_scenario(grid_lane_map, 2, 40)
+    ring = DsrcChannel(DsrcConfig(topology="ring"), key=2)
+    cfg = estimation_config(n_particles=64, update_every=1)
+    icl = IclMechanism(FastFilters(cfg, grid_lane_map, np.random.default_rng(5)), "varmin",
+                       Cfg(varmin_target=target), 64, np.random.default_rng(9))
+    for k, f in enumerate(fixes):
+        inputs = estimator_input(sc, f, k, ring)
+        icl.step(StepContext(inputs, fix_input_from_receiver(f, sc.prn), True))
+    shares = np.array(list(icl.fused_share.values()))
+    if target == "neighbourhood":
+        assert icl.consensus == {}
+        assert np.allclose(shares, 0.5)  # one neighbour: half of the particles from it
+    else:
+        assert len(icl.consensus) == len(sc.ids)
