@@ -220,6 +220,20 @@ def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generat
     return out
 
 
+def prior_sigmas(prn: np.ndarray, prior_sigma_m, default_m: float) -> np.ndarray:
+    """``[S]`` the prior 1-sigma of satellites ``prn[S]``: ``prior_sigma_m[S]`` (e.g. the
+    receivers' error budget) where it is a positive number, else ``default_m``
+    (``estimation.prior_sigma_m``); None: ``default_m`` for all."""
+    out = np.full(np.size(prn), float(default_m))
+    if prior_sigma_m is not None:
+        given = np.asarray(prior_sigma_m, float).ravel()
+        if given.size != out.size:
+            raise IclError(f"{given.size} prior sigmas for {out.size} satellites; fix: one per satellite")
+        ok = np.isfinite(given) & (given > 0.0)
+        out[ok] = given[ok]
+    return out
+
+
 def condition_prior(bias_m: np.ndarray, prior_sigma_m, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Turn prior draws into draws from prior x residual likelihood (a Gaussian).
 
@@ -464,7 +478,7 @@ class FastRbpfBank:
         prn = np.asarray(prn, dtype=int).ravel()
         if len(np.unique(prn)) != len(prn):
             raise IclError(f"duplicate PRNs in the step's satellite list {prn.tolist()}; fix: pass each satellite once")
-        self.prior_sigma_m = self._prior_of(prn, prior_sigma_m)
+        self.prior_sigma_m = prior_sigmas(prn, prior_sigma_m, self.config.prior_sigma_m)
         if np.array_equal(prn, self.prn):
             return
         src, new = align_columns(self.prn, prn)
@@ -480,18 +494,6 @@ class FastRbpfBank:
         self._rise_wait = wait
         self.bias_m = out
         self.prn = prn
-
-    def _prior_of(self, prn: np.ndarray, prior_sigma_m) -> np.ndarray:
-        """``[S]`` the prior 1-sigma of satellites ``prn``: ``prior_sigma_m`` where it is a
-        positive number, else ``estimation.prior_sigma_m``."""
-        out = np.full(prn.size, float(self.config.prior_sigma_m))
-        if prior_sigma_m is not None:
-            given = np.asarray(prior_sigma_m, float).ravel()
-            if given.shape != prn.shape:
-                raise IclError(f"set_satellites: {given.size} prior sigmas for {prn.size} satellites; fix: one per satellite")
-            ok = np.isfinite(given) & (given > 0.0)
-            out[ok] = given[ok]
-        return out
 
     def set_filters(self, keys: Sequence[Hashable], parents: Sequence[int] | None = None) -> None:
         """Make the bank's filters ``keys`` (in that order).

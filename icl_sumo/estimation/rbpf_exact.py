@@ -56,6 +56,7 @@ from .rbpf import (
     effective_sample_size,
     fix_input_from_receiver,
     predict_bias,
+    prior_sigmas,
     normalise_log_weights,
     systematic_resample,
 )
@@ -164,13 +165,7 @@ class ExactRbpf:
         cfg = self.config
         prn = np.asarray(prn, dtype=int).ravel()
         p = self.n_particles
-        self._prior = np.full(prn.size, float(cfg.prior_sigma_m))
-        if prior_sigma_m is not None:
-            given = np.asarray(prior_sigma_m, float).ravel()
-            if given.shape != prn.shape:
-                raise IclError(f"exact RBPF: {given.size} prior sigmas for {prn.size} satellites; fix: one per satellite")
-            ok = np.isfinite(given) & (given > 0.0)
-            self._prior[ok] = given[ok]
+        self._prior = prior_sigmas(prn, prior_sigma_m, cfg.prior_sigma_m)
         # satellites, then (first step) the prior: same order as the fast bank
         self._set_satellites(prn)
         self._first = self.bias_m is None
