@@ -34,6 +34,7 @@ class RawMechanism:
     def step(self, ctx: StepContext) -> MechanismEstimate:
         xy = np.asarray(ctx.inputs.fix.xy_m, float).reshape(-1, 2)
         v, s = len(xy), len(ctx.fix.prn)
-        cov = raw_covariance(ctx.inputs.fix.cov_xy_m2, ctx.fix.bias_to_xy, getattr(ctx.inputs.gnss, "common_sigma_m", None))
+        budget = getattr(ctx.inputs.gnss, "common_sigma_m", None)
+        cov = raw_covariance(ctx.inputs.fix.cov_xy_m2, ctx.fix.bias_to_xy, budget)
         return MechanismEstimate(xy[:, 0].copy(), xy[:, 1].copy(), np.full(v, np.nan), np.full((v, s), np.nan),
                                  np.ones(v, int), cov_xy_m2=cov)

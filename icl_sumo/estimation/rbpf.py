@@ -238,14 +238,15 @@ def condition_prior(bias_m: np.ndarray, prior_sigma_m, a: np.ndarray, b: np.ndar
     """Turn prior draws into draws from prior x residual likelihood (a Gaussian).
 
     ``bias_m[n, P, S]`` were drawn as ``prior_sigma * z`` (z standard normal;
-    ``prior_sigma_m`` a scalar or ``[S]``); ``a[n, S, S]`` and ``b[n, S]`` are the summed residual information ``sum_i A_i`` and ``sum_i
-    A_i nu_i`` of each filter's members. The posterior is ``N(mu, Sigma)`` with
-    ``Sigma^-1 = diag(1 / sigma^2) + a`` and ``mu = Sigma b``; returns ``mu + L z`` with ``L L^T =
-    Sigma``. Used when a filter starts, so that its particles are spread only along the
-    directions the pseudo-ranges cannot see (the ones the road constraints resolve),
-    instead of collapsing onto one prior draw at the first residual update.
+    ``prior_sigma_m`` a scalar or ``[S]``); ``a[n, S, S]`` and ``b[n, S]`` are the summed
+    residual information ``sum_i A_i`` and ``sum_i A_i nu_i`` of each filter's members. The
+    posterior is ``N(mu, Sigma)`` with ``Sigma^-1 = diag(1 / sigma^2) + a`` and ``mu = Sigma
+    b``; returns ``mu + L z`` with ``L L^T = Sigma``. Used when a filter starts, so that its
+    particles are spread only along the directions the pseudo-ranges cannot see (the ones
+    the road constraints resolve), instead of collapsing onto one prior draw at the first
+    residual update.
     """
-    sig = np.broadcast_to(np.asarray(prior_sigma_m, float), np.shape(bias_m)[-1:])  # [S] (a scalar: the same for all)
+    sig = np.broadcast_to(np.asarray(prior_sigma_m, float), np.shape(bias_m)[-1:])  # [S] (a scalar: one for all)
     z = np.asarray(bias_m, float) / sig
     s = z.shape[-1]
     prec = np.asarray(a, float) + np.eye(s) / np.square(sig)
@@ -258,13 +259,14 @@ def condition_prior(bias_m: np.ndarray, prior_sigma_m, a: np.ndarray, b: np.ndar
 
 def condition_new_columns(bias_m: np.ndarray, new: np.ndarray, prior_sigma_m, a: np.ndarray,
                           b: np.ndarray) -> np.ndarray:
-    """Redraw the columns ``new[S]`` of particles ``bias_m[n, P, S]`` (drawn as ``prior_sigma
-    * z``) from their conditional given the particle's other columns ``o``: with the
-    residual information of each filter's members summed, ``a[n, S, S]`` and ``b[n, S]``,
-    and the prior ``N(0, diag(prior_sigma^2))`` (``prior_sigma_m``: a scalar or ``[S]``), the new columns are ``N(m, L^-1)`` with ``L =
-    a_nn + I / sigma^2``, ``m = L^-1 (b_n - a_no C_o)``; returns ``m + chol(L^-1) z``
-    (the same z: no new random numbers). Used when a satellite rises: the particles'
-    positions then stay where the residuals put them instead of moving by a prior draw.
+    """Redraw the columns ``new[S]`` of particles ``bias_m[n, P, S]`` (drawn as ``prior_sigma *
+    z``) from their conditional given the particle's other columns ``o``: with the residual
+    information of each filter's members summed, ``a[n, S, S]`` and ``b[n, S]``, and the
+    prior ``N(0, diag(prior_sigma^2))`` (``prior_sigma_m``: a scalar or ``[S]``), the new
+    columns are ``N(m, L^-1)`` with ``L = a_nn + diag(1 / sigma_n^2)``, ``m = L^-1 (b_n -
+    a_no C_o)``; returns ``m + chol(L^-1) z`` (the same z: no new random numbers). Used when
+    a satellite rises: the particles' positions then stay where the residuals put them
+    instead of moving by a prior draw.
     """
     out = np.array(bias_m, float)
     n = np.asarray(new, bool)
@@ -468,8 +470,8 @@ class FastRbpfBank:
         ``prior_sigma_m[S]``: each satellite's prior 1-sigma now (the receivers' error
         budget, :attr:`FixInput.prior_sigma_m`); None (or a value that is not a positive
         number): ``estimation.prior_sigma_m``. Kept PRNs keep their columns; a new PRN's
-        column is drawn from the prior ``N(0, prior_sigma^2)`` for every filter and particle (one draw of shape
-        ``[F, P, n_new]``); PRNs no longer listed are dropped. At the next :meth:`update`
+        column is drawn from its prior ``N(0, prior_sigma^2)`` for every filter and particle
+        (one draw of shape ``[F, P, n_new]``); PRNs no longer listed are dropped. At the next :meth:`update`
         whose fixes carry the residual terms, those draws become draws from the new
         satellite's conditional distribution given the particle's other columns
         (:func:`condition_new_columns`), so that a satellite that rises does not move the

@@ -50,7 +50,8 @@ def test_the_budget_is_zero_without_noise_and_grows_at_low_elevation():
     klob = np.array([1.0, 1.8, 3.0])
     s = common_sigma_m(cfg, el, klob)
     assert np.all(np.diff(s) > 0)
-    assert s[0] == pytest.approx(np.sqrt(1.5**2 + 1.0**2 + (0.2 * 1.001 / np.sqrt(0.002001 + np.sin(np.radians(80.0))**2))**2))
+    mapped_tropo = 0.2 * 1.001 / np.sqrt(0.002001 + np.sin(np.radians(80.0)) ** 2)
+    assert s[0] == pytest.approx(np.sqrt(1.5**2 + 1.0**2 + mapped_tropo**2))
     assert np.all(common_sigma_m(GnssConfig(zero_noise=True), el, klob) == 0.0)
 
 

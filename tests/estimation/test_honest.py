@@ -234,7 +234,7 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
 
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known limit (issue 9, README Known limits): standing cars at a crossroad can settle in a wrong-lane "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known limit (README Known limits): standing cars at a crossroad can settle in a wrong-lane "
                    "mode chosen at the first updates (seeds 1 and 4); see docs/results.md")
 def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map):
     """The hard case for coverage: four cars standing on crossing roads with 4 m common
