@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from ..network.lane_kernels import nearest_candidate
+from ..network.lane_kernels import CELL_M, nearest_in_group
 
 _SQRT1_2 = 0.7071067811865476
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -124,27 +124,32 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
                    seg_width, lim, cov, inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma, gain,
                    lane_out):
     """The lane query and the measurement in one pass: for each group ``j`` its points
     ``g0[j]:g1[j]`` of ``px, py`` (output rows ``dest``) against its candidate segments
     ``cand[c0[j]:c1[j]]`` (ascending: the lowest index wins exact ties), the nearest within
-    ``lim`` (the arithmetic of :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``),
-    then :func:`road_terms`' measurement. Segment columns as
-    :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`."""
+    ``lim`` (:func:`icl_sumo.network.lane_kernels.nearest_in_group`, the arithmetic of
+    :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``), then :func:`road_terms`'
+    measurement. Segment columns as :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`.
+    Groups run in parallel (each output row is written by one group)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
-    for j in range(g0.size):
-        a, b = c0[j], c1[j]
-        for i in range(g0[j], g1[j]):
+    for j in prange(g0.size):
+        i0, i1 = g0[j], g1[j]
+        d2 = np.empty(i1 - i0)
+        sg = np.empty(i1 - i0, np.int64)
+        tt = np.empty(i1 - i0)
+        nearest_in_group(px, py, i0, i1, c0[j], c1[j], cand, ax, ay, dx, dy, inv_len2, CELL_M, d2, sg, tt)
+        for i in range(i0, i1):
             qx = px[i]
             qy = py[i]
-            bd, bs, _t = nearest_candidate(qx, qy, a, b, cand, ax, ay, dx, dy, inv_len2)
+            bs = sg[i - i0]
             o = dest[i]
             r = o // inner
-            dist = math.sqrt(bd)
+            dist = math.sqrt(d2[i - i0])
             if bs >= 0 and dist <= lim:
                 cross = dx[bs] * (qy - ay[bs]) - dy[bs] * (qx - ax[bs])
                 ln = seg_lane[bs]
