@@ -84,13 +84,13 @@ def _direction(shape: tuple, vel_mps, heading_min_speed_mps: float, heading_deg=
     return np.broadcast_to(h, shape)
 
 
-def _query(lane_map, x, y, group, heading, heading_tol_deg: float, max_dist_m, compiled: bool = True):
+def _query(lane_map, x, y, group, heading, heading_tol_deg: float, max_dist_m, compiled: bool = True, order=None):
     """The nearest lane of each position; with ``heading`` (:func:`_direction`) a vehicle
     of known direction only looks at the lanes of its direction of travel (within
     ``heading_tol_deg``), one of unknown direction at the lanes of both directions."""
     if group is not None and hasattr(lane_map, "nearest_grouped"):
         return lane_map.nearest_grouped(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
-                                        heading_tol_deg=heading_tol_deg, compiled=compiled)
+                                        heading_tol_deg=heading_tol_deg, compiled=compiled, order=order)
     if heading is not None:
         raise ValueError("the direction of travel needs the grouped lane query (pass group=)")
     return lane_map.nearest(x, y, max_dist_m=max_dist_m)
@@ -178,6 +178,7 @@ def road_measurement(
     group: np.ndarray | None = None,
     heading_deg: np.ndarray | None = None,
     compiled: bool = True,
+    order: np.ndarray | None = None,
 ) -> RoadMeasurement:
     """The road likelihood and the conditioning of the position on it, for positions
     ``x_m, y_m`` ``[...]`` with predictive covariance ``cov_xy_m2[..., 2, 2]``
@@ -216,6 +217,10 @@ def road_measurement(
     s_u^4`` (the formulas above with ``s_u`` for ``s``: ``sigma_m`` and ``var_ratio`` are
     those of ``u``). 0: the map is exact.
 
+    ``order`` (with ``group``): the flat indices of the positions with each group's
+    together, when the caller knows it (:meth:`LaneMap.grouped_candidates`): the positions
+    then stay in the caller's order, with no sorted copy in or out.
+
     ``compiled``: the lane scoring and the arithmetic after it in compiled loops
     (:mod:`.road_kernel`, :func:`icl_sumo.network.lane_kernels.score_groups`); False: the
     numpy form below, the reference (equal to rounding).
@@ -225,8 +230,8 @@ def road_measurement(
     heading = _direction(x.shape, vel_mps, heading_min_speed_mps, heading_deg)
     if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
-                                 min_sigma_m, map_sigma_m)
-    q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False)
+                                 min_sigma_m, map_sigma_m, order)
+    q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False, order=order)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
     normal = np.stack([-np.cos(h), np.sin(h)], axis=-1)  # left of the lane direction
@@ -248,7 +253,7 @@ def road_measurement(
 
 
 def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
-                      min_sigma_m: float, map_sigma_m: float = 0.0) -> RoadMeasurement:
+                      min_sigma_m: float, map_sigma_m: float = 0.0, order=None) -> RoadMeasurement:
     """:func:`road_measurement` in compiled loops: the points of tight groups scored
     against their group's candidate lanes and measured in one pass
     (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
@@ -268,7 +273,7 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
         road_terms(np.asarray(q.lane, np.int64).reshape(n), *flat, np.arange(n), rows, inner, *settings, *outs)
     else:
         plan = lane_map.grouped_candidates(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
-                                           heading_tol_deg=heading_tol_deg)
+                                           heading_tol_deg=heading_tol_deg, order=order)
         pts = plan.order[plan.fast_points]
         if pts.size:
             measure_groups(plan.qx[pts], plan.qy[pts], pts, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,

@@ -851,20 +851,21 @@ class FastRbpfBank:
     def _road(self, pf, pv, fix: FixInput, dev: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
         """The road measurement of every pair's particle positions ``xy_i - dev[K, P, 2]``
         with the pairs' predictive covariance ``cov_m2[K, 2, 2]``, grouped by vehicle for
-        the lane map."""
+        the lane map (the pairs' order, stable-sorted by vehicle, given as the lane map's
+        point order: no sorted copies)."""
         cfg = self.config
+        pv = np.asarray(pv, int)
         o = np.argsort(pv, kind="stable")  # vehicle order: each vehicle's points as one block
-        xy = np.asarray(fix.xy_m, float)[pv[o]][:, None, :] - dev[o]
+        p = self.n_particles
+        order = (o[:, None] * p + np.arange(p)).ravel()
+        xy = np.asarray(fix.xy_m, float)[pv][:, None, :] - dev
         vel = None
         if cfg.use_heading and fix.vel_mps is not None:
-            vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv[o]][:, None, :])
-        cov = np.asarray(cov_m2, float)[o][:, None, :, :]
-        m = road_measurement(self.lane_map, xy[..., 0], xy[..., 1], cov, vel_mps=vel, group=pv[o][:, None],
-                             heading_deg=self._pair_heading(pv[o], fix),
-                             **{**road_settings(cfg), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
-        inv = np.empty_like(o)
-        inv[o] = np.arange(o.size)
-        return m.take(inv)
+            vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv][:, None, :])
+        cov = np.asarray(cov_m2, float)[:, None, :, :]
+        return road_measurement(self.lane_map, xy[..., 0], xy[..., 1], cov, vel_mps=vel, group=pv[:, None],
+                                heading_deg=self._pair_heading(pv, fix), order=order,
+                                **{**road_settings(cfg), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
 
     def _pair_estimates(self, order, w, gc, states: "PairStates") -> tuple[np.ndarray, np.ndarray]:
         """``(error_m[K, 2], cov_m2[K, 2, 2])`` of the pairs in the caller's order."""

@@ -463,6 +463,7 @@ class LaneMap:
         heading_deg=None,
         heading_tol_deg: float = 90.0,
         compiled: bool = True,
+        order=None,
     ) -> LaneQuery:
         """:meth:`nearest` (the same answer, to the bit) for points that come in tight clusters.
 
@@ -485,12 +486,15 @@ class LaneMap:
         candidate found, every point's nearest allowed segment is within ``d_a + 2 r`` of
         the centre, and those are the group's candidates.
 
+        ``order`` (optional): the flat indices of the points, grouped (each group's points
+        together), when the caller knows it (:meth:`grouped_candidates`).
+
         ``compiled``: score the points against their group's candidates in the compiled
         loop (:func:`icl_sumo.network.lane_kernels.score_groups`, the same distances to the
         bit); False: the numpy blocks (:meth:`_score_blocks`), the reference.
         """
         plan = self.grouped_candidates(x_m, y_m, group, max_dist_m=max_dist_m, max_pieces=max_pieces,
-                                       heading_deg=heading_deg, heading_tol_deg=heading_tol_deg)
+                                       heading_deg=heading_deg, heading_tol_deg=heading_tol_deg, order=order)
         n = plan.qx.size
         out = (np.full(n, -1, dtype=np.int64), np.full(n, np.inf), np.full(n, np.nan),
                np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan))
@@ -527,16 +531,28 @@ class LaneMap:
 
     def grouped_candidates(self, x_m, y_m, group, *, max_dist_m: float | None = None,
                            max_pieces: int = DEFAULT_MAX_PIECES, heading_deg=None,
-                           heading_tol_deg: float = 90.0) -> "GroupedCandidates":
+                           heading_tol_deg: float = 90.0, order=None) -> "GroupedCandidates":
         """The plan of :meth:`nearest_grouped`: the points grouped, each group's candidate
         segments (the bound of :meth:`nearest_grouped`), and the points that take the
         general path instead (:class:`GroupedCandidates`). Compiled callers score the
-        candidates themselves (:mod:`icl_sumo.estimation.road_kernel`)."""
+        candidates themselves (:mod:`icl_sumo.estimation.road_kernel`).
+
+        ``order`` (int ``[n]``, optional): the flat indices of all points in an order that
+        keeps each group's points together (e.g. pairs sorted by vehicle, then particle),
+        so that points given in the caller's own order need no sort here (the plan's
+        ``order`` and the rows it writes are then the caller's flat indices). Groups are
+        sorted anyway if it does not keep them together."""
         shape, qx, qy = self._flat_points(x_m, y_m)
         lim = self._limit(max_dist_m)
         gid = np.broadcast_to(np.asarray(group), shape).ravel()
         finite = np.isfinite(qx) & np.isfinite(qy)
-        pts = np.flatnonzero(finite)
+        if order is None:
+            pts = np.flatnonzero(finite)
+        else:
+            order = np.asarray(order, np.int64).ravel()
+            if order.size != qx.size:
+                raise IclError(f"grouped_candidates: order has {order.size} indices for {qx.size} points")
+            pts = order[finite[order]]
         g = gid[pts]
         empty = np.zeros(0, np.int64)
         if g.size == 0:
