@@ -21,7 +21,8 @@ same cases; given twice (``--code BEFORE --code AFTER``) each case runs under bo
 right after the other, so that the before/after ratios of a case are measured minutes
 apart on the same machine state (this VM's speed drifts by tens of percent over an hour);
 a last table gives them. The scenario path is resolved in each checkout.
-Every run folder is kept under ``--out`` (default a temporary folder) with its manifest.
+Each checkout first makes one short run that is not measured (2 s at 0.1), which compiles
+its numba kernels into its cache. Every run folder is kept under ``--out`` (default a temporary folder) with its manifest.
 """
 
 from __future__ import annotations
@@ -136,6 +137,12 @@ def main(argv=None) -> None:
     # or 60 s when none was
     if not any(p == 0 for p, _, _ in cases):
         cases.insert(0, (0.0, 60.0, None))
+    # one short run per checkout first, not measured: it compiles the checkout's numba
+    # kernels into its cache (a fresh worktree would otherwise count tens of seconds of
+    # compilation in its first case with filters)
+    for i, code in enumerate(codes):
+        run_case(code, args.scenario, out / f"warmup{i}", 0.1, 2.0, None, args.seed, args.set)
+        print(f"  warmed up {code}", file=sys.stderr, flush=True)
     rows = {i: [] for i in range(len(codes))}
     for pen, dur, every in cases:
         name = f"pen{pen:g}_{dur:g}s" + (f"_every{every}" if every is not None else "")

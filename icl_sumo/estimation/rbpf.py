@@ -50,6 +50,7 @@ from ..errors import IclError
 from ..gnss.solution import IB, IX, IY, kf_update
 from .config import EstimationConfig
 from .mapmatch import RoadMeasurement, road_log_likelihood, road_measurement, road_settings
+from .state_kernels import gather_particles
 
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
@@ -385,10 +386,7 @@ def _reorder_states(states: "PairStates", pair_filter: np.ndarray, rows: np.ndar
     pos = np.full(int(max(rows.max(), pair_filter.max())) + 1, -1, dtype=int)
     pos[rows] = np.arange(len(rows))
     k = np.flatnonzero(pos[pair_filter] >= 0)
-    if k.size:
-        a = anc[pos[pair_filter[k]]]
-        states.mu[k] = np.take_along_axis(states.mu[k], a[:, :, None], axis=1)
-        states.log_z[k] = np.take_along_axis(states.log_z[k], a, axis=1)
+    gather_particles(states.mu, states.log_z, k, pos[pair_filter[k]], anc)
 
 
 # ---------------------------------------------------------------------------------------
@@ -645,10 +643,13 @@ class FastRbpfBank:
         self.last_pairs = None
         conditioning = cfg.use_road and cfg.road_conditioning
         if len(pf) and f:
-            order = np.argsort(pf, kind="stable")
-            pf, pv = pf[order], pv[order]
-            if states is not None:
-                states = states.take(order)
+            if pf.size < 2 or np.all(pf[1:] >= pf[:-1]):  # already grouped by filter: no copies
+                order = np.arange(pf.size)
+            else:
+                order = np.argsort(pf, kind="stable")
+                pf, pv = pf[order], pv[order]
+                if states is not None:
+                    states = states.take(order)
             starts = np.flatnonzero(np.r_[True, pf[1:] != pf[:-1]])
             rows = pf[starts]
             ll = np.zeros((f, self.n_particles))
