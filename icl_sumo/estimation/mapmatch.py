@@ -276,7 +276,7 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
                                            heading_tol_deg=heading_tol_deg, order=order)
         pts = plan.order[plan.fast_points]
         if pts.size:
-            measure_groups(plan.qx[pts], plan.qy[pts], pts, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
+            measure_groups(plan.qx, plan.qy, pts, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
                            *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs)
         if pts.size < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
             left = np.ones(n, dtype=bool)

@@ -125,11 +125,11 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
+def measure_groups(qx, qy, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
                    seg_width, lim, cov, inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma, gain,
                    lane_out):
     """The lane query and the measurement in one pass: for each group ``j`` its points
-    ``g0[j]:g1[j]`` of ``px, py`` (output rows ``dest``) against its candidate segments
+    ``dest[g0[j]:g1[j]]`` (rows of ``qx, qy`` and of the outputs) against its candidate segments
     ``cand[c0[j]:c1[j]]`` (ascending: the lowest index wins exact ties), the nearest within
     ``lim`` (:func:`icl_sumo.network.lane_kernels.nearest_in_group`, the arithmetic of
     :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``), then :func:`road_terms`'
@@ -139,19 +139,25 @@ def measure_groups(px, py, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
     map2 = map_sigma * map_sigma
     for j in prange(g0.size):
         i0, i1 = g0[j], g1[j]
-        d2 = np.empty(i1 - i0)
-        sg = np.empty(i1 - i0, np.int64)
-        tt = np.empty(i1 - i0)
-        nearest_in_group(px, py, i0, i1, c0[j], c1[j], cand, ax, ay, dx, dy, inv_len2, CELL_M, d2, sg, tt)
-        for i in range(i0, i1):
-            qx = px[i]
-            qy = py[i]
-            bs = sg[i - i0]
-            o = dest[i]
+        n = i1 - i0
+        px = np.empty(n)  # the group's points, gathered here (no copy of all points outside)
+        py = np.empty(n)
+        for i in range(n):
+            px[i] = qx[dest[i0 + i]]
+            py[i] = qy[dest[i0 + i]]
+        d2 = np.empty(n)
+        sg = np.empty(n, np.int64)
+        tt = np.empty(n)
+        nearest_in_group(px, py, 0, n, c0[j], c1[j], cand, ax, ay, dx, dy, inv_len2, CELL_M, d2, sg, tt)
+        for i in range(n):
+            x = px[i]
+            y = py[i]
+            bs = sg[i]
+            o = dest[i0 + i]
             r = o // inner
-            dist = math.sqrt(d2[i - i0])
+            dist = math.sqrt(d2[i])
             if bs >= 0 and dist <= lim:
-                cross = dx[bs] * (qy - ay[bs]) - dy[bs] * (qx - ax[bs])
+                cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
                 ln = seg_lane[bs]
                 d = -dist if cross < 0 else dist
                 nx = seg_nx[bs]

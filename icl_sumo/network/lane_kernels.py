@@ -171,3 +171,28 @@ def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2
                 best_d2[i] = d2[i - i0]
                 best_seg[i] = sg[i - i0]
                 best_t[i] = tt[i - i0]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def group_centres(qx, qy, pts, starts, cx, cy, r2):
+    """Per group ``j`` (the points ``pts[starts[j]:starts[j + 1]]`` of ``qx, qy``, at least
+    one): the centre, the mean of its points (``cx, cy``), and ``r2``, the largest squared
+    distance of a point from it. One pass over the points, no gathered copies."""
+    for j in prange(starts.size - 1):
+        s0 = starts[j]
+        s1 = starts[j + 1]
+        sx = 0.0
+        sy = 0.0
+        for i in range(s0, s1):
+            sx += qx[pts[i]]
+            sy += qy[pts[i]]
+        mx = sx / (s1 - s0)
+        my = sy / (s1 - s0)
+        m = 0.0
+        for i in range(s0, s1):
+            ex = qx[pts[i]] - mx
+            ey = qy[pts[i]] - my
+            m = max(m, ex * ex + ey * ey)
+        cx[j] = mx
+        cy[j] = my
+        r2[j] = m

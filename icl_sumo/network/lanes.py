@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import DataError, IclError
-from .lane_kernels import score_groups
+from .lane_kernels import group_centres, score_groups
 
 __all__ = ["GroupedCandidates", "LaneMap", "LaneQuery", "UnknownLaneError", "lane_arrays_cached"]
 
@@ -96,7 +96,8 @@ class GroupedCandidates:
     ``order`` of their points (group after group); g0, g1: ``[G']`` each fast group's
     points ``order[fast_points[g0:g1]]``; c0, c1, cand: its candidate segments
     ``cand[c0:c1]`` (ascending; none: no lane in reach); starts: ``[G + 1]`` every group's
-    bounds in ``order``; rho2 (per point of ``order``), cx, cy, r, d_eff (per group): the
+    bounds in ``order``; rho2: None (kept for the layout; the numpy scoring computes the
+    points' distances from their centre itself); cx, cy, r, d_eff (per group): the
     centre, radius and centre distance of the bound (for the numpy scoring's shells).
     """
 
@@ -114,7 +115,7 @@ class GroupedCandidates:
     c1: np.ndarray
     cand: np.ndarray
     starts: np.ndarray
-    rho2: np.ndarray
+    rho2: np.ndarray | None
     cx: np.ndarray
     cy: np.ndarray
     r: np.ndarray
@@ -522,7 +523,9 @@ class LaneMap:
                 cand[np.repeat(np.arange(plan.fast.size), count),
                      np.arange(plan.cand.size) - np.repeat(plan.c0, count)] = plan.cand
                 gx, gy = plan.qx[plan.order], plan.qy[plan.order]
-                shells = (plan.rho2, plan.cx, plan.cy, plan.r, plan.d_eff, lim)
+                size = np.diff(plan.starts)
+                rho2 = (gx - np.repeat(plan.cx, size)) ** 2 + (gy - np.repeat(plan.cy, size)) ** 2  # from the centre
+                shells = (rho2, plan.cx, plan.cy, plan.r, plan.d_eff, lim)
                 for sel, tab, sg in self._score_blocks(plan.starts, plan.fast, cand, count, shells):
                     sx, sy = gx[sel], gy[sel]
                     for o, v in zip(out, self._fields(sx, sy, *self._score(sx, sy, tab, sg), lim)):
@@ -562,13 +565,10 @@ class LaneMap:
             order = np.argsort(g, kind="stable")
             pts = pts[order]
             g = g[order]
-        px, py = qx[pts], qy[pts]
         starts = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1, g.size]
         size = np.diff(starts)
-        cx = np.add.reduceat(px, starts[:-1]) / size
-        cy = np.add.reduceat(py, starts[:-1]) / size
-        rho2 = (px - np.repeat(cx, size)) ** 2 + (py - np.repeat(cy, size)) ** 2  # [n] from the group centre
-        r2 = np.maximum.reduceat(rho2, starts[:-1])
+        cx, cy, r2 = np.empty(size.size), np.empty(size.size), np.empty(size.size)
+        group_centres(qx, qy, np.ascontiguousarray(pts, np.int64), starts.astype(np.int64), cx, cy, r2)
         r = np.sqrt(r2) * (1 + 1e-9) + 1e-9
         d_c = np.sqrt(self._search(cx, cy, np.inf)[0])
         rad = np.minimum(d_c + 2.0 * r, lim + r) * (1 + 1e-9) + 1e-9
@@ -602,7 +602,7 @@ class LaneMap:
         sz = size[fg]
         g1 = np.cumsum(sz).astype(np.int64)
         return GroupedCandidates(shape, qx, qy, lim, pts, general, fg.astype(np.int64), fast_points, g1 - sz, g1,
-                                 cptr[:-1], cptr[1:], flat, starts, rho2, cx, cy, r, d_eff)
+                                 cptr[:-1], cptr[1:], flat, starts, None, cx, cy, r, d_eff)
 
     def _allowed(self, cand: np.ndarray, head: np.ndarray, tol_deg: float) -> np.ndarray:
         """``[G', C]`` bool: candidate segments (padded with -1) whose heading lies within
