@@ -707,6 +707,7 @@ class FastRbpfBank:
                     lane = np.asarray(meas.lane)
                     oneway = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
                     unknown &= ~oneway  # a one-way street has one direction to match
+                del meas, coef  # the measurement's [K, P] fields are done with: free them before the estimates
             else:
                 if cfg.use_road:
                     lp = self.pair_log_likelihood(pf, pv, fix)
@@ -846,8 +847,11 @@ class FastRbpfBank:
         if len(old_row):
             keep = (_lookup_pairs(pf, states.key, old_row, old.key) < 0) & (
                 self._t_s - old.t_s <= self.config.state_memory_s)
-        self._stored_row = np.concatenate([pf, old_row[keep]])
-        self._stored = PairStates.concat(states, old.take(np.flatnonzero(keep)))
+        if keep.any():
+            self._stored_row = np.concatenate([pf, old_row[keep]])
+            self._stored = PairStates.concat(states, old.take(np.flatnonzero(keep)))
+        else:  # every stored pair is renewed: no copy
+            self._stored_row, self._stored = pf.copy(), states
 
     def _road(self, pf, pv, fix: FixInput, dev: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
         """The road measurement of every pair's particle positions ``xy_i - dev[K, P, 2]``
@@ -859,12 +863,14 @@ class FastRbpfBank:
         o = np.argsort(pv, kind="stable")  # vehicle order: each vehicle's points as one block
         p = self.n_particles
         order = (o[:, None] * p + np.arange(p)).ravel()
-        xy = np.asarray(fix.xy_m, float)[pv][:, None, :] - dev
+        fxy = np.asarray(fix.xy_m, float)[pv]
+        x = fxy[:, 0:1] - dev[..., 0]  # [K, P] each, contiguous: the lane map reads them without copies
+        y = fxy[:, 1:2] - dev[..., 1]
         vel = None
         if cfg.use_heading and fix.vel_mps is not None:
             vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv][:, None, :])
         cov = np.asarray(cov_m2, float)[:, None, :, :]
-        return road_measurement(self.lane_map, xy[..., 0], xy[..., 1], cov, vel_mps=vel, group=pv[:, None],
+        return road_measurement(self.lane_map, x, y, cov, vel_mps=vel, group=pv[:, None],
                                 heading_deg=self._pair_heading(pv, fix), order=order,
                                 **{**road_settings(cfg), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
 

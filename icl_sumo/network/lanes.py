@@ -607,9 +607,14 @@ class LaneMap:
     def _allowed(self, cand: np.ndarray, head: np.ndarray, tol_deg: float) -> np.ndarray:
         """``[G', C]`` bool: candidate segments (padded with -1) whose heading lies within
         ``tol_deg`` of their group's ``head[G']`` (NaN: any)."""
-        hs = self._x_heading[np.where(cand < 0, len(self._tab) - 1, cand)]
-        diff = np.abs((hs - head[:, None] + 180.0) % 360.0 - 180.0)
-        return (cand >= 0) & (~np.isfinite(head)[:, None] | (diff <= tol_deg))
+        valid = cand >= 0
+        out = np.zeros(cand.shape, dtype=bool)
+        rows, cols = np.nonzero(valid)  # only the real entries (rows are padded to the longest)
+        if rows.size:
+            h = head[rows]
+            diff = np.abs((self._x_heading[cand[rows, cols]] - h + 180.0) % 360.0 - 180.0)
+            out[rows, cols] = ~np.isfinite(h) | (diff <= tol_deg)
+        return out
 
     def _heading_candidates(self, fg, cand, count, cx, cy, r, d_c, rad, lim, head, tol_deg):
         """The candidates of the groups ``fg`` restricted to their direction of travel (see
