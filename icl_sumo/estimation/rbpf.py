@@ -699,15 +699,16 @@ class FastRbpfBank:
                 # stored: a standing member's parent (unconditioned, with this update's
                 # likelihood for the next ratio), a moving member's conditioned state
                 st = states.standing
-                self._store(pf, dataclasses.replace(
-                    states, mu=np.where(st[:, None, None], states.mu, mu), cov=np.where(st[:, None, None], states.cov, cov),
-                    log_z=np.where(st[:, None], meas.log_lik, 0.0)))
+                log_z = np.where(st[:, None], meas.log_lik, 0.0)
                 if meas.lane is not None and hasattr(self.lane_map, "oneway"):
                     one = np.asarray(self.lane_map.oneway, bool)
                     lane = np.asarray(meas.lane)
                     oneway = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
                     unknown &= ~oneway  # a one-way street has one direction to match
-                del meas, coef  # the measurement's [K, P] fields are done with: free them before the estimates
+                del meas, coef  # the measurement's [K, P] fields are done with: free them before the copies below
+                self._store(pf, dataclasses.replace(
+                    states, mu=np.where(st[:, None, None], states.mu, mu), cov=np.where(st[:, None, None], states.cov, cov),
+                    log_z=log_z))
             else:
                 if cfg.use_road:
                     lp = self.pair_log_likelihood(pf, pv, fix)
