@@ -187,9 +187,18 @@ def _toml_value(v: Any) -> str:
     return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 
-def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str) -> str:
-    """Run one grid point (in a worker process). Returns the run folder."""
+def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str,
+               threads: int | None = None) -> str:
+    """Run one grid point (in a worker process). Returns the run folder. ``threads``: the
+    compiled kernels' threads in this process (the local workers share the machine's
+    cores: two workers with two threads each on two cores would only take turns); None
+    leaves numba's default (every core)."""
     from .run import run_scenario
+
+    if threads:
+        import numba
+
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
 
     sc = load_scenario(scenario_path, _point_overrides(overrides, point))
     return str(run_scenario(sc, Path(out_dir), progress=False, log=lambda _msg: None))
@@ -432,15 +441,17 @@ def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, 
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
+    threads = None  # a remote cluster's workers: numba's default there
     if scheduler:
         client = connect(scheduler)
     else:
+        threads = max(1, (os.cpu_count() or 1) // max(int(workers), 1))
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     try:
         futures = {
-            client.submit(_run_point, str(scenario_path), overrides, pt, str(out_dir / pt.name),
+            client.submit(_run_point, str(scenario_path), overrides, pt, str(out_dir / pt.name), threads,
                           key=f"icl-{out_dir.name}-{pt.name}", pure=False): pt
             for pt in todo
         }
