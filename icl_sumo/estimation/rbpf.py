@@ -50,7 +50,7 @@ from ..errors import IclError
 from ..gnss.solution import IB, IX, IY, kf_update
 from .config import EstimationConfig
 from .mapmatch import RoadMeasurement, road_log_likelihood, road_measurement, road_settings
-from .state_kernels import gather_particles
+from .state_kernels import condition_pairs, condition_pairs_numpy, gather_particles
 
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
@@ -689,26 +689,20 @@ class FastRbpfBank:
                 ll[rows] += np.add.reduceat(meas.log_lik - states.log_z, starts, axis=0)
                 self._note_fit(np.add.reduceat(meas.log_lik, starts, axis=0), rows, starts, pf.size)
                 self.log_w = normalise_log_weights(self.log_w + ll)
-                w = np.exp(self.log_w)[pf]  # [K, P] posterior weights of each pair's filter
-                mu = states.mu - meas.shift_m
-                coef = w * (meas.var_ratio - 1.0) / meas.sigma_m**2
-                nbar = np.swapaxes(meas.normal * coef[..., None], 1, 2) @ meas.normal  # [K, 2, 2]
-                cov = states.cov + states.cov @ nbar @ states.cov
-                cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-                post = dataclasses.replace(states, mu=mu, cov=cov)
-                # stored: a standing member's parent (unconditioned, with this update's
-                # likelihood for the next ratio), a moving member's conditioned state
-                st = states.standing
-                log_z = np.where(st[:, None], meas.log_lik, 0.0)
+                # the members' states conditioned on the road, what is stored of them (a
+                # standing member's parent, unconditioned, with this update's likelihood for
+                # the next ratio; a moving member's conditioned state), and the pairs'
+                # estimates, in one pass per pair (the numpy form: the reference)
+                cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
+                mu_s, cov_s, log_z_s, err, pcov = cond(np.exp(self.log_w), pf, states.mu, states.cov, meas, gc,
+                                                       states.standing)
                 if meas.lane is not None and hasattr(self.lane_map, "oneway"):
                     one = np.asarray(self.lane_map.oneway, bool)
                     lane = np.asarray(meas.lane)
                     oneway = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
                     unknown &= ~oneway  # a one-way street has one direction to match
-                del meas, coef  # the measurement's [K, P] fields are done with: free them before the copies below
-                self._store(pf, dataclasses.replace(
-                    states, mu=np.where(st[:, None, None], states.mu, mu), cov=np.where(st[:, None, None], states.cov, cov),
-                    log_z=log_z))
+                del meas  # the measurement's [K, P] fields are done with: free them before the copies below
+                self._store(pf, dataclasses.replace(states, mu=mu_s, cov=cov_s, log_z=log_z_s))
             else:
                 if cfg.use_road:
                     lp = self.pair_log_likelihood(pf, pv, fix)
@@ -724,7 +718,10 @@ class FastRbpfBank:
             inv = np.empty_like(order)
             inv[order] = np.arange(order.size)
             self._ambiguous = unknown[inv]
-            self.last_pairs = self._pair_estimates(order, w, gc, post)
+            if conditioning:
+                self.last_pairs = (err[inv], pcov[inv])
+            else:
+                self.last_pairs = self._pair_estimates(order, w, gc, post)
         return effective_sample_size(self.log_w)
 
     def _heading_unknown(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:

@@ -56,3 +56,132 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
         _gather(mu, log_z, pairs, anc_row, anc)
     else:
         gather_particles_numpy(mu, log_z, pairs, anc_row, anc)
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing, log_lik,
+                     mu_store, cov_store, log_z_store, err, pcov):
+    for k in prange(pf.size):
+        f = pf[k]
+        p_n = mu.shape[1]
+        # nbar = sum_p w_p (ratio_p - 1) / sigma_p^2 n_p n_p^T
+        n00 = 0.0
+        n01 = 0.0
+        n11 = 0.0
+        for p in range(p_n):
+            c = w_f[f, p] * (ratio[k, p] - 1.0) / (sigma[k, p] * sigma[k, p])
+            nx = normal[k, p, 0]
+            ny = normal[k, p, 1]
+            n00 += c * nx * nx
+            n01 += c * nx * ny
+            n11 += c * ny * ny
+        c00 = cov[k, 0, 0]
+        c01 = cov[k, 0, 1]
+        c10 = cov[k, 1, 0]
+        c11 = cov[k, 1, 1]
+        # C + C nbar C, symmetrised
+        a00 = c00 * n00 + c01 * n01
+        a01 = c00 * n01 + c01 * n11
+        a10 = c10 * n00 + c11 * n01
+        a11 = c10 * n01 + c11 * n11
+        q00 = c00 + a00 * c00 + a01 * c10
+        q01 = c01 + a00 * c01 + a01 * c11
+        q10 = c10 + a10 * c00 + a11 * c10
+        q11 = c11 + a10 * c01 + a11 * c11
+        q01 = 0.5 * (q01 + q10)
+        st = standing[k]
+        # the pair's estimates: mean fix error, and the position's spread over the particles
+        ex = 0.0
+        ey = 0.0
+        mx = 0.0
+        my = 0.0
+        for p in range(p_n):
+            wp = w_f[f, p]
+            ux = mu[k, p, 0] - shift[k, p, 0]
+            uy = mu[k, p, 1] - shift[k, p, 1]
+            ex += wp * ux
+            ey += wp * uy
+            mx += wp * (gc[k, p, 0] + ux)
+            my += wp * (gc[k, p, 1] + uy)
+            if st:
+                mu_store[k, p, 0] = mu[k, p, 0]
+                mu_store[k, p, 1] = mu[k, p, 1]
+                log_z_store[k, p] = log_lik[k, p]
+            else:
+                mu_store[k, p, 0] = ux
+                mu_store[k, p, 1] = uy
+                log_z_store[k, p] = 0.0
+        s00 = 0.0
+        s01 = 0.0
+        s11 = 0.0
+        for p in range(p_n):
+            wp = w_f[f, p]
+            dx = gc[k, p, 0] + mu[k, p, 0] - shift[k, p, 0] - mx
+            dy = gc[k, p, 1] + mu[k, p, 1] - shift[k, p, 1] - my
+            s00 += wp * dx * dx
+            s01 += wp * dx * dy
+            s11 += wp * dy * dy
+        err[k, 0] = ex
+        err[k, 1] = ey
+        pcov[k, 0, 0] = s00 + q00
+        pcov[k, 0, 1] = s01 + q01
+        pcov[k, 1, 0] = s01 + q01
+        pcov[k, 1, 1] = s11 + q11
+        if st:
+            cov_store[k, 0, 0] = c00
+            cov_store[k, 0, 1] = c01
+            cov_store[k, 1, 0] = c10
+            cov_store[k, 1, 1] = c11
+        else:
+            cov_store[k, 0, 0] = q00
+            cov_store[k, 0, 1] = q01
+            cov_store[k, 1, 0] = q01
+            cov_store[k, 1, 1] = q11
+
+
+def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
+    """The members' fix-error states conditioned on their road measurement, what is stored
+    of them, and each pair's estimates, in one compiled pass per pair (no ``[K, P]``
+    temporaries).
+
+    ``w_f[F, P]`` the filters' posterior weights, ``pf[K]`` each pair's filter row;
+    ``mu[K, P, 2]``, ``cov[K, 2, 2]`` the predicted states; ``meas`` the pairs'
+    :class:`.mapmatch.RoadMeasurement`; ``gc[K, P, 2]`` ``G_i C_p``; ``standing[K]``.
+    The conditioned state is ``mu - shift`` and ``C + C nbar C`` (symmetrised) with
+    ``nbar = sum_p w_p (var_ratio_p - 1) / sigma_p^2 n_p n_p^T``; a standing member
+    stores its predicted state and this update's log-likelihood (the next ratio's
+    denominator), a moving one its conditioned state and 0. Returns ``(mu_store [K, P, 2],
+    cov_store [K, 2, 2], log_z_store [K, P], err [K, 2], pcov [K, 2, 2])`` with ``err`` the
+    weighted mean conditioned fix error and ``pcov`` the covariance of the pair's position
+    (the particles' weighted spread of ``G_i C_p + mu_p`` plus the conditioned ``C``).
+    :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
+    order).
+    """
+    k, p = mu.shape[:2]
+    outs = (np.empty((k, p, 2)), np.empty((k, 2, 2)), np.empty((k, p)), np.empty((k, 2)), np.empty((k, 2, 2)))
+    c = np.ascontiguousarray
+    _condition_pairs(c(w_f, np.float64), c(pf, np.int64), c(mu, np.float64), c(cov, np.float64),
+                     c(meas.shift_m, np.float64), c(meas.var_ratio, np.float64), c(meas.sigma_m, np.float64),
+                     c(meas.normal, np.float64), c(gc, np.float64), c(standing, np.bool_), c(meas.log_lik, np.float64),
+                     *outs)
+    return outs
+
+
+def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing):
+    """The numpy form of :func:`condition_pairs` (the reference)."""
+    w = w_f[pf]  # [K, P] posterior weights of each pair's filter
+    mu_post = mu - meas.shift_m
+    coef = w * (meas.var_ratio - 1.0) / meas.sigma_m**2
+    nbar = np.swapaxes(meas.normal * coef[..., None], 1, 2) @ meas.normal  # [K, 2, 2]
+    cov_post = cov + cov @ nbar @ cov
+    cov_post = 0.5 * (cov_post + np.swapaxes(cov_post, 1, 2))
+    st = np.asarray(standing, bool)
+    mu_store = np.where(st[:, None, None], mu, mu_post)
+    cov_store = np.where(st[:, None, None], cov, cov_post)
+    log_z = np.where(st[:, None], meas.log_lik, 0.0)
+    dev = gc + mu_post
+    mean = np.einsum("kp,kpi->ki", w, dev)
+    d = dev - mean[:, None, :]
+    pcov = np.swapaxes(d * w[..., None], 1, 2) @ d + cov_post  # batched matmul, not a 3-operand einsum
+    err = np.einsum("kp,kpi->ki", w, mu_post)
+    return mu_store, cov_store, log_z, err, pcov

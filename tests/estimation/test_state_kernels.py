@@ -30,3 +30,43 @@ def test_gather_particles_equals_numpy_reference():
     gather_particles(c_mu, c_z, pairs, anc_row, anc)
     np.testing.assert_array_equal(c_mu, a_mu)
     gather_particles(b_mu, b_z, np.zeros(0, int), np.zeros(0, int), anc)  # nothing to do
+
+
+def test_condition_pairs_equals_numpy_reference():
+    """The compiled conditioning, storage and pair estimates equal the numpy form to
+    rounding, for standing and moving members, with and without a lane."""
+    from icl_sumo.estimation.mapmatch import RoadMeasurement
+    from icl_sumo.estimation.state_kernels import condition_pairs, condition_pairs_numpy
+
+    rng = np.random.default_rng(11)
+    f, k, p = 6, 30, 64
+    w_f = rng.dirichlet(np.ones(p), size=f)
+    pf = np.sort(rng.integers(0, f, k))
+    mu = 0.5 * rng.standard_normal((k, p, 2))
+    a = rng.standard_normal((k, 2, 2))
+    cov = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(2)
+    h = rng.uniform(0, 2 * np.pi, (k, p))
+    normal = np.stack([-np.cos(h), np.sin(h)], axis=-1)
+    meas = RoadMeasurement(log_lik=rng.uniform(-7, 0, (k, p)), shift_m=0.3 * rng.standard_normal((k, p, 2)),
+                           normal=normal, var_ratio=rng.uniform(1e-6, 1.0, (k, p)), sigma_m=rng.uniform(0.2, 3.0, (k, p)),
+                           gain_per_m=np.zeros((k, p)), lane=rng.integers(-1, 5, (k, p)))
+    meas.var_ratio[:, :5] = 1.0  # at the floor: no conditioning
+    gc = rng.standard_normal((k, p, 2))
+    standing = rng.random(k) < 0.4
+    got = condition_pairs(w_f, pf, mu, cov, meas, gc, standing)
+    want = condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing)
+    for name, g, w in zip(("mu_store", "cov_store", "log_z_store", "err", "pcov"), got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-13, err_msg=name)
+    mu_s, cov_s, log_z_s, err, pcov = got
+    # a standing member stores its predicted state and this update's likelihood
+    np.testing.assert_array_equal(mu_s[standing], mu[standing])
+    np.testing.assert_array_equal(cov_s[standing], cov[standing])
+    np.testing.assert_array_equal(log_z_s[standing], meas.log_lik[standing])
+    assert np.all(log_z_s[~standing] == 0.0)
+    # conditioning on a lane never widens the state; the position's covariance is the
+    # conditioned state's plus the particles' spread (positive semi-definite), symmetric
+    np.testing.assert_array_equal(pcov, np.swapaxes(pcov, 1, 2))
+    for q in range(k):
+        assert np.all(np.linalg.eigvalsh(cov[q] - cov_s[q]) >= -1e-12)
+        if not standing[q]:
+            assert np.all(np.linalg.eigvalsh(pcov[q] - cov_s[q]) >= -1e-12)
