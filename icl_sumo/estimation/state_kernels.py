@@ -50,6 +50,12 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
         return
     anc_row = np.asarray(anc_row, np.int64)
     anc = np.ascontiguousarray(anc, np.int64)
+    # the compiled loop does not check bounds: check them here (cheap, [n] and [R, P])
+    k, p = mu.shape[:2]
+    if (anc.ndim != 2 or anc.shape[1] != p or log_z.shape != (k, p) or anc_row.shape != pairs.shape
+            or pairs.min() < 0 or pairs.max() >= k or anc_row.min() < 0 or anc_row.max() >= anc.shape[0]
+            or (anc.size and (anc.min() < 0 or anc.max() >= p))):
+        raise ValueError(f"gather_particles: indices out of range for states of shape {mu.shape}")
     ok = (mu.dtype == np.float64 and log_z.dtype == np.float64 and mu.flags.c_contiguous
           and log_z.flags.c_contiguous and mu.ndim == 3 and mu.shape[2] == 2)
     if ok:
@@ -158,6 +164,13 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
     order).
     """
     k, p = mu.shape[:2]
+    shapes = {"mu": (mu.shape, (k, p, 2)), "cov": (np.shape(cov), (k, 2, 2)), "shift_m": (np.shape(meas.shift_m), (k, p, 2)),
+              "normal": (np.shape(meas.normal), (k, p, 2)), "var_ratio": (np.shape(meas.var_ratio), (k, p)),
+              "sigma_m": (np.shape(meas.sigma_m), (k, p)), "log_lik": (np.shape(meas.log_lik), (k, p)),
+              "gc": (np.shape(gc), (k, p, 2)), "standing": (np.shape(standing), (k,)), "pf": (np.shape(pf), (k,))}
+    bad = [f"{n} {got}" for n, (got, want) in shapes.items() if tuple(got) != want]
+    if bad or np.shape(w_f)[1:] != (p,) or (k and (np.min(pf) < 0 or np.max(pf) >= np.shape(w_f)[0])):
+        raise ValueError(f"condition_pairs: shapes do not fit {k} pairs x {p} particles: {', '.join(bad) or 'w_f / pf'}")
     outs = (np.empty((k, p, 2)), np.empty((k, 2, 2)), np.empty((k, p)), np.empty((k, 2)), np.empty((k, 2, 2)))
     c = np.ascontiguousarray
     _condition_pairs(c(w_f, np.float64), c(pf, np.int64), c(mu, np.float64), c(cov, np.float64),

@@ -83,7 +83,8 @@ def nearest_in_group(px, py, i0, i1, a, b, cand, ax, ay, dx, dy, inv_len2, cell_
     """
     n = i1 - i0
     nc = b - a
-    if nc <= 2 or n < 16:  # nothing to prune, or too few points for cells to pay
+    if nc <= 2 or n < 16 or not (cell_m > 0.0 and math.isfinite(cell_m)):  # nothing to prune, too few points
+        # for cells to pay, or no usable cell size: every candidate scored
         for i in range(i0, i1):
             bd, bs, bt = nearest_candidate(px[i], py[i], a, b, cand, ax, ay, dx, dy, inv_len2)
             best_d2[i - i0] = bd

@@ -552,10 +552,15 @@ class LaneMap:
         if order is None:
             pts = np.flatnonzero(finite)
         else:
-            order = np.asarray(order, np.int64).ravel()
-            if order.size != qx.size:
-                raise IclError(f"grouped_candidates: order has {order.size} indices for {qx.size} points")
-            pts = order[finite[order]]
+            order = np.asarray(order).ravel()
+            seen = np.zeros(qx.size, dtype=bool)
+            if order.size == qx.size and np.issubdtype(order.dtype, np.integer) and order.size:
+                if order.min() >= 0 and order.max() < qx.size:
+                    seen[order] = True
+            if order.size != qx.size or not seen.all():
+                raise IclError(f"grouped_candidates: order must list each of the {qx.size} points' flat indices once "
+                               f"(got {order.size} values of dtype {order.dtype}); fix: pass a permutation, or no order")
+            pts = order.astype(np.int64, copy=False)[finite[order]]
         g = gid[pts]
         empty = np.zeros(0, np.int64)
         if g.size == 0:

@@ -70,3 +70,17 @@ def test_condition_pairs_equals_numpy_reference():
         assert np.all(np.linalg.eigvalsh(cov[q] - cov_s[q]) >= -1e-12)
         if not standing[q]:
             assert np.all(np.linalg.eigvalsh(pcov[q] - cov_s[q]) >= -1e-12)
+
+
+def test_state_kernels_refuse_indices_out_of_range():
+    """The compiled loops do not check bounds; their wrappers do."""
+    import pytest
+
+    mu, log_z = np.zeros((4, 5, 2)), np.zeros((4, 5))
+    anc = np.zeros((2, 5), int)
+    with pytest.raises(ValueError, match="out of range"):
+        gather_particles(mu, log_z, np.array([4]), np.array([0]), anc)
+    with pytest.raises(ValueError, match="out of range"):
+        gather_particles(mu, log_z, np.array([0]), np.array([0]), np.full((2, 5), 5))
+    with pytest.raises(ValueError, match="out of range"):
+        gather_particles(mu, log_z, np.array([0]), np.array([0]), np.zeros((2, 6), int))

@@ -47,3 +47,18 @@ def test_pruned_nearest_without_candidates_or_points():
     nearest_in_group(np.zeros(3), np.zeros(3), 0, 3, 0, 0, np.zeros(0, np.int64), ax, ay, dx, dy, inv, 1.0, *out)
     assert np.all(out[0] == np.inf) and np.all(out[1] == -1)
     nearest_in_group(np.zeros(3), np.zeros(3), 1, 1, 0, 0, np.zeros(0, np.int64), ax, ay, dx, dy, inv, 1.0, *out)
+
+
+def test_grouped_query_refuses_an_order_that_is_not_a_permutation(plymouth_net):
+    from icl_sumo.errors import IclError
+    from icl_sumo.network.lanes import LaneMap
+
+    lm = LaneMap.from_net(plymouth_net)
+    c = lm.seg_a_m[:3]
+    x, y = np.repeat(c[:, :1], 4, axis=1), np.repeat(c[:, 1:], 4, axis=1)
+    group = np.arange(3)[:, None]
+    good = lm.nearest_grouped(x, y, group, order=np.arange(12))
+    np.testing.assert_array_equal(good.lane, lm.nearest_grouped(x, y, group).lane)
+    for bad in (np.r_[np.arange(11), 0], np.arange(11), np.arange(12) - 1, np.arange(12.0)):
+        with pytest.raises(IclError, match="permutation"):
+            lm.nearest_grouped(x, y, group, order=bad)
