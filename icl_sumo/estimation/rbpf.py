@@ -50,7 +50,7 @@ from ..errors import IclError
 from ..gnss.solution import IB, IX, IY, kf_update
 from .config import EstimationConfig
 from .mapmatch import RoadMeasurement, road_log_likelihood, road_measurement, road_settings
-from .state_kernels import condition_pairs, condition_pairs_numpy, gather_particles
+from .state_kernels import condition_pairs, condition_pairs_numpy, gather_particles, pair_moments
 
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
@@ -874,11 +874,7 @@ class FastRbpfBank:
 
     def _pair_estimates(self, order, w, gc, states: "PairStates") -> tuple[np.ndarray, np.ndarray]:
         """``(error_m[K, 2], cov_m2[K, 2, 2])`` of the pairs in the caller's order."""
-        dev = gc + states.mu
-        mean = np.einsum("kp,kpi->ki", w, dev)
-        d = dev - mean[:, None, :]
-        cov = np.swapaxes(d * w[..., None], 1, 2) @ d + states.cov  # batched matmul, not a 3-operand einsum
-        err = np.einsum("kp,kpi->ki", w, states.mu)
+        err, cov = pair_moments(w, gc, states.mu, states.cov)
         inv = np.empty_like(order)
         inv[order] = np.arange(order.size)
         return err[inv], cov[inv]

@@ -1,4 +1,5 @@
-"""Compiled in-place gathers of the members' per-particle states (numba).
+"""Compiled passes over the members' per-particle states (numba): the gathers after
+resampling and fusion, and the road conditioning with the pairs' estimates.
 
 Why hand-written: when a filter resamples or fuses, every one of its members' states
 ``mu[k, P, 2]`` and ``log_z[k, P]`` follows the filter's new ancestors. In numpy that is
@@ -6,7 +7,9 @@ a fancy-indexed copy out, a ``take_along_axis`` and a copy back for each array (
 passes over ``[pairs, P]`` with their temporaries); the loop below copies each pair's
 row once, in place, one pair per task over the cores. The numpy form
 (:func:`gather_particles_numpy`) is the reference the tests compare against (a copy:
-the same values to the bit).
+the same values to the bit). The conditioning (:func:`condition_pairs`) is, in numpy,
+about a dozen ``[pairs, P]`` temporaries per update for what is a few sums per pair; the
+loop keeps them in registers, and :func:`condition_pairs_numpy` is its reference.
 """
 
 from __future__ import annotations
@@ -192,9 +195,17 @@ def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing):
     mu_store = np.where(st[:, None, None], mu, mu_post)
     cov_store = np.where(st[:, None, None], cov, cov_post)
     log_z = np.where(st[:, None], meas.log_lik, 0.0)
-    dev = gc + mu_post
+    err, pcov = pair_moments(w, gc, mu_post, cov_post)
+    return mu_store, cov_store, log_z, err, pcov
+
+
+def pair_moments(w: np.ndarray, gc: np.ndarray, mu: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs' estimates (numpy): ``err[K, 2]`` the weighted mean fix error ``sum_p w_p
+    mu_p`` and ``pcov[K, 2, 2]`` the covariance of the position, the particles' weighted
+    spread of ``gc_p + mu_p`` plus ``cov``. ``w[K, P]``, ``gc, mu [K, P, 2]``, ``cov[K, 2,
+    2]``."""
+    dev = gc + mu
     mean = np.einsum("kp,kpi->ki", w, dev)
     d = dev - mean[:, None, :]
-    pcov = np.swapaxes(d * w[..., None], 1, 2) @ d + cov_post  # batched matmul, not a 3-operand einsum
-    err = np.einsum("kp,kpi->ki", w, mu_post)
-    return mu_store, cov_store, log_z, err, pcov
+    pcov = np.swapaxes(d * w[..., None], 1, 2) @ d + cov  # batched matmul, not a 3-operand einsum
+    return np.einsum("kp,kpi->ki", w, mu), pcov

@@ -30,6 +30,20 @@ CELL_M = 1.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _foot_d2(qx, qy, s, ax, ay, dx, dy, inv_len2):
+    """Squared distance of ``(qx, qy)`` to segment ``s`` and the foot parameter ``t`` in
+    [0, 1] (the arithmetic of :func:`icl_sumo.network.lanes._foot_d2`, in its order)."""
+    ex = qx - ax[s]
+    ey = qy - ay[s]
+    sdx = dx[s]
+    sdy = dy[s]
+    t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
+    ex = ex - t * sdx
+    ey = ey - t * sdy
+    return ex * ex + ey * ey, t
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def nearest_candidate(qx, qy, a, b, cand, ax, ay, dx, dy, inv_len2):
     """The nearest of the candidate segments ``cand[a:b]`` (ascending: the lowest index
     wins exact ties) to the point ``(qx, qy)``: ``(squared distance, segment, foot t)``,
@@ -40,30 +54,12 @@ def nearest_candidate(qx, qy, a, b, cand, ax, ay, dx, dy, inv_len2):
     bt = 0.0
     for c in range(a, b):
         s = cand[c]
-        ex = qx - ax[s]
-        ey = qy - ay[s]
-        sdx = dx[s]
-        sdy = dy[s]
-        t = min(max((ex * sdx + ey * sdy) * inv_len2[s], 0.0), 1.0)
-        ex = ex - t * sdx
-        ey = ey - t * sdy
-        d2 = ex * ex + ey * ey
+        d2, t = _foot_d2(qx, qy, s, ax, ay, dx, dy, inv_len2)
         if d2 < bd:
             bd = d2
             bs = s
             bt = t
     return bd, bs, bt
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _centre_distance(qx, qy, s, ax, ay, dx, dy, inv_len2):
-    """Distance of ``(qx, qy)`` to segment ``s`` (the arithmetic of :func:`nearest_candidate`)."""
-    ex = qx - ax[s]
-    ey = qy - ay[s]
-    t = min(max((ex * dx[s] + ey * dy[s]) * inv_len2[s], 0.0), 1.0)
-    ex = ex - t * dx[s]
-    ey = ey - t * dy[s]
-    return math.sqrt(ex * ex + ey * ey)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -135,7 +131,7 @@ def nearest_in_group(px, py, i0, i1, a, b, cand, ax, ay, dx, dy, inv_len2, cell_
         ccy = ymin + ((c // nxc) + 0.5) * cs
         dmin = np.inf
         for k in range(nc):
-            d = _centre_distance(ccx, ccy, cand[a + k], ax, ay, dx, dy, inv_len2)
+            d = math.sqrt(_foot_d2(ccx, ccy, cand[a + k], ax, ay, dx, dy, inv_len2)[0])
             dist[k] = d
             dmin = min(dmin, d)
         m = 0
