@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from ..errors import IclError
 from .road_kernel import measure_groups, road_terms, shared_rows
 
 
@@ -179,6 +180,7 @@ def road_measurement(
     heading_deg: np.ndarray | None = None,
     compiled: bool = True,
     order: np.ndarray | None = None,
+    row_order: np.ndarray | None = None,
 ) -> RoadMeasurement:
     """The road likelihood and the conditioning of the position on it, for positions
     ``x_m, y_m`` ``[...]`` with predictive covariance ``cov_xy_m2[..., 2, 2]``
@@ -221,6 +223,12 @@ def road_measurement(
     together, when the caller knows it (:meth:`LaneMap.grouped_candidates`): the positions
     then stay in the caller's order, with no sorted copy in or out.
 
+    ``row_order`` (with ``group``, compiled only): positions ``[R, n]`` whose ``group``
+    and ``heading_deg`` are one per row (``[R]`` or ``[R, 1]``, e.g. the particles of one
+    (filter, member) pair), the rows in an order that keeps each group's together. The
+    lane map then plans per row (no index array of the positions' size; the same answer
+    to the bit).
+
     ``compiled``: the lane scoring and the arithmetic after it in compiled loops
     (:mod:`.road_kernel`, :func:`icl_sumo.network.lane_kernels.score_groups`); False: the
     numpy form below, the reference (equal to rounding).
@@ -228,9 +236,22 @@ def road_measurement(
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
     heading = _direction(x.shape, vel_mps, heading_min_speed_mps, heading_deg)
+    if row_order is not None:
+        if order is not None or group is None:
+            raise IclError("road_measurement: row_order goes with group= and without order=; fix: pass one of "
+                           "order (flat positions) or row_order (rows), with the rows' groups")
+        if x.ndim < 1:
+            raise IclError("road_measurement: row_order needs positions in rows [R, n]")
     if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
-                                 min_sigma_m, map_sigma_m, order)
+                                 min_sigma_m, map_sigma_m, order, row_order)
+    if row_order is not None:  # the numpy form plans per position: the rows' values for each position
+        group = np.broadcast_to(_per_row(group, x.shape)[:, None], x.shape).reshape(x.shape)
+        if heading is not None:
+            heading = np.broadcast_to(_per_row(heading, x.shape)[:, None], x.shape).reshape(x.shape)
+        row_order = np.asarray(row_order, np.int64).ravel()
+        inner = x.shape[-1]
+        order = (row_order[:, None] * inner + np.arange(inner)).ravel()
     q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m, compiled=False, order=order)
     lane = np.asarray(q.lane)
     h = np.radians(np.nan_to_num(q.heading_deg))
@@ -252,8 +273,24 @@ def road_measurement(
     return RoadMeasurement(np.log(np.maximum(lik, floor)), shift, normal, np.where(use, ratio, 1.0), s, gain, lane)
 
 
+def _per_row(values, shape: tuple) -> np.ndarray:
+    """``[R]`` the one value per row of ``values`` (broadcastable to positions of ``shape
+    = (..., n)``, constant along the last axis: e.g. ``[R]``, ``[R, 1]``, a scalar)."""
+    v = np.asarray(values)
+    n_rows = int(np.prod(shape[:-1], dtype=np.int64))
+    if v.ndim == len(shape) and v.shape[-1] == 1:
+        v = v[..., 0]
+    elif v.ndim == len(shape) and v.shape[-1] == shape[-1] and shape[-1] > 1:
+        b = np.broadcast_to(v, shape)
+        if b.strides[-1] != 0 and not (b == b[..., :1]).all():
+            raise IclError(f"road_measurement: row_order needs one group and direction per row; got values that "
+                           f"change along the rows of {shape}; fix: pass them per row ([R] or [R, 1])")
+        v = b[..., 0]
+    return np.broadcast_to(v, shape[:-1]).reshape(n_rows) if v.ndim else np.full(n_rows, v)
+
+
 def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
-                      min_sigma_m: float, map_sigma_m: float = 0.0, order=None) -> RoadMeasurement:
+                      min_sigma_m: float, map_sigma_m: float = 0.0, order=None, row_order=None) -> RoadMeasurement:
     """:func:`road_measurement` in compiled loops: the points of tight groups scored
     against their group's candidate lanes and measured in one pass
     (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
@@ -272,16 +309,29 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
         flat = [np.ascontiguousarray(np.asarray(a, float).reshape(n)) for a in (q.lateral_m, q.heading_deg, q.width_m)]
         road_terms(np.asarray(q.lane, np.int64).reshape(n), *flat, np.arange(n), rows, inner, *settings, *outs)
     else:
+        per_row = 1
+        if row_order is not None:  # one group and direction per row: the plan lists rows
+            per_row = shape[-1]
+            group = _per_row(group, shape)
+            heading = None if heading is None else _per_row(heading, shape)
         plan = lane_map.grouped_candidates(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
-                                           heading_tol_deg=heading_tol_deg, order=order)
-        pts = plan.order[plan.fast_points]
+                                           heading_tol_deg=heading_tol_deg, order=row_order if per_row > 1 else order,
+                                           inner=per_row)
+        pts = plan.order[plan.fast_points]  # points, or rows of per_row points
         if pts.size:
-            measure_groups(plan.qx, plan.qy, pts, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
+            measure_groups(plan.qx, plan.qy, pts, per_row, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
                            *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs)
-        if pts.size < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
-            left = np.ones(n, dtype=bool)
-            left[pts] = False
-            rest = np.flatnonzero(left)
+        if plan.n_scored < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
+            if per_row == 1:
+                left = np.ones(n, dtype=bool)
+                left[pts] = False
+                rest = np.flatnonzero(left)
+            else:  # the general groups' rows, and the non-finite points of the scored rows
+                rest = (plan.general[:, None] * per_row + np.arange(per_row)).ravel()
+                if plan.n_scored < pts.size * per_row:
+                    flat = (pts[:, None] * per_row + np.arange(per_row)).ravel()
+                    bad = flat[~(np.isfinite(plan.qx[flat]) & np.isfinite(plan.qy[flat]))]
+                    rest = np.sort(np.concatenate([rest, bad]))
             q = lane_map.nearest(plan.qx[rest], plan.qy[rest], max_dist_m=max_dist_m)
             road_terms(np.asarray(q.lane, np.int64), *(np.asarray(a, float) for a in (q.lateral_m, q.heading_deg, q.width_m)),
                        rest, rows, inner, *settings, *outs)

@@ -683,7 +683,7 @@ class FastRbpfBank:
             if conditioning:
                 if states is None:
                     states = self.pair_states(pf, pv, fix)
-                meas = self._road(pf, pv, fix, gc + states.mu, states.cov)
+                meas = self._road(pf, pv, fix, gc, states.mu, states.cov)
                 # a member standing still since its last update: the ratio to that update's
                 # likelihood (log_z), a moving one: a new factor (log_z = 0)
                 ll[rows] += np.add.reduceat(meas.log_lik - states.log_z, starts, axis=0)
@@ -851,25 +851,28 @@ class FastRbpfBank:
         else:  # every stored pair is renewed: no copy
             self._stored_row, self._stored = pf.copy(), states
 
-    def _road(self, pf, pv, fix: FixInput, dev: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
-        """The road measurement of every pair's particle positions ``xy_i - dev[K, P, 2]``
-        with the pairs' predictive covariance ``cov_m2[K, 2, 2]``, grouped by vehicle for
+    def _road(self, pf, pv, fix: FixInput, gc: np.ndarray, mu: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
+        """The road measurement of every pair's particle positions ``xy_i - (gc + mu)``
+        (``gc, mu [K, P, 2]``: ``G_i C_p`` and the member's fix error) with the pairs'
+        predictive covariance ``cov_m2[K, 2, 2]``, grouped by vehicle for
         the lane map (the pairs' order, stable-sorted by vehicle, given as the lane map's
-        point order: no sorted copies)."""
+        row order: no sorted copies, no index arrays of the points' size)."""
         cfg = self.config
         pv = np.asarray(pv, int)
-        o = np.argsort(pv, kind="stable")  # vehicle order: each vehicle's points as one block
-        p = self.n_particles
-        order = (o[:, None] * p + np.arange(p)).ravel()
+        o = np.argsort(pv, kind="stable")  # vehicle order: each vehicle's pairs (rows of points) as one block
         fxy = np.asarray(fix.xy_m, float)[pv]
-        x = fxy[:, 0:1] - dev[..., 0]  # [K, P] each, contiguous: the lane map reads them without copies
-        y = fxy[:, 1:2] - dev[..., 1]
+        # [K, P] each, contiguous (the lane map reads them without copies), made in place:
+        # no [K, P, 2] sum of the two deviations
+        x = np.add(gc[..., 0], mu[..., 0])
+        np.subtract(fxy[:, 0:1], x, out=x)
+        y = np.add(gc[..., 1], mu[..., 1])
+        np.subtract(fxy[:, 1:2], y, out=y)
         vel = None
         if cfg.use_heading and fix.vel_mps is not None:
             vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv][:, None, :])
         cov = np.asarray(cov_m2, float)[:, None, :, :]
         return road_measurement(self.lane_map, x, y, cov, vel_mps=vel, group=pv[:, None],
-                                heading_deg=self._pair_heading(pv, fix), order=order,
+                                heading_deg=self._pair_heading(pv, fix), row_order=o,
                                 **{**road_settings(cfg), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
 
     def _pair_estimates(self, order, w, gc, states: "PairStates") -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..network.lane_kernels import CELL_M, nearest_in_group
+from ..network.lane_kernels import CELL_M, gather_rows, nearest_in_group
 
 _SQRT1_2 = 0.7071067811865476
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -125,26 +125,29 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def measure_groups(qx, qy, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
-                   seg_width, lim, cov, inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma, gain,
-                   lane_out):
-    """The lane query and the measurement in one pass: for each group ``j`` its points
-    ``dest[g0[j]:g1[j]]`` (rows of ``qx, qy`` and of the outputs) against its candidate segments
-    ``cand[c0[j]:c1[j]]`` (ascending: the lowest index wins exact ties), the nearest within
-    ``lim`` (:func:`icl_sumo.network.lane_kernels.nearest_in_group`, the arithmetic of
+def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
+                   seg_width, lim, cov, cov_inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma,
+                   gain, lane_out):
+    """The lane query and the measurement in one pass: for each group ``j`` its points, the
+    finite ones of the rows ``rows[g0[j]:g1[j]]`` (row ``i``: the flat points ``i * inner ..
+    i * inner + inner - 1`` of ``qx, qy`` and of the outputs; ``inner = 1``: ``rows`` are
+    points), against its candidate segments ``cand[c0[j]:c1[j]]`` (ascending: the lowest
+    index wins exact ties), the nearest within ``lim``
+    (:func:`icl_sumo.network.lane_kernels.nearest_in_group`, the arithmetic of
     :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``), then :func:`road_terms`'
-    measurement. Segment columns as :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`.
-    Groups run in parallel (each output row is written by one group)."""
+    measurement with covariance ``cov[o // cov_inner]`` for output row ``o``. Segment
+    columns as :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`. Non-finite points
+    are left as they are. Groups run in parallel (each output row is written by one
+    group)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
     for j in prange(g0.size):
         i0, i1 = g0[j], g1[j]
-        n = i1 - i0
-        px = np.empty(n)  # the group's points, gathered here (no copy of all points outside)
-        py = np.empty(n)
-        for i in range(n):
-            px[i] = qx[dest[i0 + i]]
-            py[i] = qy[dest[i0 + i]]
+        cap = (i1 - i0) * inner
+        px = np.empty(cap)  # the group's points, gathered here (no copy of all points outside)
+        py = np.empty(cap)
+        dest = np.empty(cap, np.int64)
+        n = gather_rows(qx, qy, rows, inner, i0, i1, px, py, dest)
         d2 = np.empty(n)
         sg = np.empty(n, np.int64)
         tt = np.empty(n)
@@ -153,8 +156,8 @@ def measure_groups(qx, qy, dest, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2,
             x = px[i]
             y = py[i]
             bs = sg[i]
-            o = dest[i0 + i]
-            r = o // inner
+            o = dest[i]
+            r = o // cov_inner
             dist = math.sqrt(d2[i])
             if bs >= 0 and dist <= lim:
                 cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])

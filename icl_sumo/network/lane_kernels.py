@@ -171,25 +171,59 @@ def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def group_centres(qx, qy, pts, starts, cx, cy, r2):
-    """Per group ``j`` (the points ``pts[starts[j]:starts[j + 1]]`` of ``qx, qy``, at least
-    one): the centre, the mean of its points (``cx, cy``), and ``r2``, the largest squared
-    distance of a point from it. One pass over the points, no gathered copies."""
+def group_centres(qx, qy, rows, inner, starts, cx, cy, r2, n_finite):
+    """Per group ``j``: its points are the finite ones of the rows ``rows[starts[j]:starts[j
+    + 1]]``, row ``i`` being the flat points ``i * inner .. i * inner + inner - 1`` of ``qx,
+    qy`` (``inner = 1``: ``rows`` are points). Writes the centre, the mean of those points
+    (``cx, cy``), ``r2``, the largest squared distance of a point from it, and ``n_finite``,
+    their number (0: centre NaN). One pass over the points, no gathered copies."""
     for j in prange(starts.size - 1):
         s0 = starts[j]
         s1 = starts[j + 1]
         sx = 0.0
         sy = 0.0
+        m = 0
         for i in range(s0, s1):
-            sx += qx[pts[i]]
-            sy += qy[pts[i]]
-        mx = sx / (s1 - s0)
-        my = sy / (s1 - s0)
-        m = 0.0
+            base = rows[i] * inner
+            for p in range(inner):
+                x = qx[base + p]
+                y = qy[base + p]
+                if math.isfinite(x) and math.isfinite(y):
+                    sx += x
+                    sy += y
+                    m += 1
+        mx = sx / m if m else np.nan
+        my = sy / m if m else np.nan
+        e2 = 0.0
         for i in range(s0, s1):
-            ex = qx[pts[i]] - mx
-            ey = qy[pts[i]] - my
-            m = max(m, ex * ex + ey * ey)
+            base = rows[i] * inner
+            for p in range(inner):
+                x = qx[base + p]
+                y = qy[base + p]
+                if math.isfinite(x) and math.isfinite(y):
+                    ex = x - mx
+                    ey = y - my
+                    e2 = max(e2, ex * ex + ey * ey)
         cx[j] = mx
         cy[j] = my
-        r2[j] = m
+        r2[j] = e2
+        n_finite[j] = m
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def gather_rows(qx, qy, rows, inner, i0, i1, px, py, dest):
+    """The finite points of rows ``rows[i0:i1]`` (row ``i``: flat points ``i * inner ..
+    i * inner + inner - 1`` of ``qx, qy``) into ``px, py`` and their flat indices into
+    ``dest``, in row order; returns their number."""
+    m = 0
+    for i in range(i0, i1):
+        base = rows[i] * inner
+        for p in range(inner):
+            x = qx[base + p]
+            y = qy[base + p]
+            if math.isfinite(x) and math.isfinite(y):
+                px[m] = x
+                py[m] = y
+                dest[m] = base + p
+                m += 1
+    return m

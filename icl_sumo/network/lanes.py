@@ -99,6 +99,12 @@ class GroupedCandidates:
     bounds in ``order``; rho2: None (kept for the layout; the numpy scoring computes the
     points' distances from their centre itself); cx, cy, r, d_eff (per group): the
     centre, radius and centre distance of the bound (for the numpy scoring's shells).
+
+    inner > 1 (rows): ``order``, ``general``, ``fast_points``, ``g0, g1`` and ``starts``
+    count rows of ``inner`` flat points (row ``i``: points ``i * inner .. i * inner + inner -
+    1``), all rows in ``order`` (those with non-finite points too: the kernels skip such
+    points, which are left unmatched). n_scored: the number of finite points of the fast
+    groups (all of them with ``inner = 1``).
     """
 
     shape: tuple
@@ -120,6 +126,8 @@ class GroupedCandidates:
     cy: np.ndarray
     r: np.ndarray
     d_eff: np.ndarray
+    inner: int = 1
+    n_scored: int = 0
 
 
 class LaneMap:
@@ -534,7 +542,7 @@ class LaneMap:
 
     def grouped_candidates(self, x_m, y_m, group, *, max_dist_m: float | None = None,
                            max_pieces: int = DEFAULT_MAX_PIECES, heading_deg=None,
-                           heading_tol_deg: float = 90.0, order=None) -> "GroupedCandidates":
+                           heading_tol_deg: float = 90.0, order=None, inner: int = 1) -> "GroupedCandidates":
         """The plan of :meth:`nearest_grouped`: the points grouped, each group's candidate
         segments (the bound of :meth:`nearest_grouped`), and the points that take the
         general path instead (:class:`GroupedCandidates`). Compiled callers score the
@@ -544,28 +552,47 @@ class LaneMap:
         keeps each group's points together (e.g. pairs sorted by vehicle, then particle),
         so that points given in the caller's own order need no sort here (the plan's
         ``order`` and the rows it writes are then the caller's flat indices). Groups are
-        sorted anyway if it does not keep them together."""
+        sorted anyway if it does not keep them together.
+
+        ``inner > 1``: the flat points come in rows of ``inner`` consecutive points that
+        share a group and a direction (e.g. the particles of one (filter, member) pair);
+        ``group``, ``heading_deg`` and ``order`` are then per row (``[n / inner]``), and the
+        plan lists rows, not points (:class:`GroupedCandidates`), so that no array of the
+        points' size is made here. A group's centre and radius are those of its finite
+        points (as with ``inner = 1``, the same to the bit: the same points in the same
+        order); its direction is its first row's."""
         shape, qx, qy = self._flat_points(x_m, y_m)
         lim = self._limit(max_dist_m)
-        gid = np.broadcast_to(np.asarray(group), shape).ravel()
-        finite = np.isfinite(qx) & np.isfinite(qy)
+        inner = int(inner)
+        if inner < 1 or qx.size % inner:
+            raise IclError(f"grouped_candidates: inner must be a positive divisor of the {qx.size} points "
+                           f"(got {inner}); fix: pass the length of the rows that share a group")
+        n_rows = qx.size // inner
+        if inner == 1:
+            gid = np.broadcast_to(np.asarray(group), shape).ravel()
+        else:
+            gid = np.broadcast_to(np.asarray(group).reshape(-1) if np.ndim(group) else group, (n_rows,))
+        finite = np.isfinite(qx) & np.isfinite(qy) if inner == 1 else None  # rows: the kernels skip NaN points
         if order is None:
-            pts = np.flatnonzero(finite)
+            pts = np.flatnonzero(finite) if inner == 1 else np.arange(n_rows, dtype=np.int64)
         else:
             order = np.asarray(order).ravel()
-            seen = np.zeros(qx.size, dtype=bool)
-            if order.size == qx.size and np.issubdtype(order.dtype, np.integer) and order.size:
-                if order.min() >= 0 and order.max() < qx.size:
+            seen = np.zeros(n_rows, dtype=bool)
+            if order.size == n_rows and np.issubdtype(order.dtype, np.integer) and order.size:
+                if order.min() >= 0 and order.max() < n_rows:
                     seen[order] = True
-            if order.size != qx.size or not seen.all():
-                raise IclError(f"grouped_candidates: order must list each of the {qx.size} points' flat indices once "
+            if order.size != n_rows or not seen.all():
+                what = "points' flat indices" if inner == 1 else "rows' indices"
+                raise IclError(f"grouped_candidates: order must list each of the {n_rows} {what} once "
                                f"(got {order.size} values of dtype {order.dtype}); fix: pass a permutation, or no order")
-            pts = order.astype(np.int64, copy=False)[finite[order]]
+            pts = order.astype(np.int64, copy=False)
+            if inner == 1:
+                pts = pts[finite[order]]
         g = gid[pts]
         empty = np.zeros(0, np.int64)
         if g.size == 0:
             return GroupedCandidates(shape, qx, qy, lim, pts, empty, empty, empty, empty, empty, empty, empty, empty,
-                                     empty, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+                                     empty, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), inner, 0)
         if g.size > 1 and not np.all(g[1:] >= g[:-1]):  # group the points (callers may pre-sort)
             order = np.argsort(g, kind="stable")
             pts = pts[order]
@@ -573,7 +600,12 @@ class LaneMap:
         starts = np.r_[0, np.flatnonzero(g[1:] != g[:-1]) + 1, g.size]
         size = np.diff(starts)
         cx, cy, r2 = np.empty(size.size), np.empty(size.size), np.empty(size.size)
-        group_centres(qx, qy, np.ascontiguousarray(pts, np.int64), starts.astype(np.int64), cx, cy, r2)
+        n_finite = np.empty(size.size, np.int64)
+        group_centres(qx, qy, np.ascontiguousarray(pts, np.int64), inner, starts.astype(np.int64), cx, cy, r2,
+                      n_finite)
+        void = n_finite == 0  # (rows only) groups without a finite point: the general path, which matches none
+        if void.any():
+            cx[void], cy[void], r2[void] = 0.0, 0.0, 0.0
         r = np.sqrt(r2) * (1 + 1e-9) + 1e-9
         d_c = np.sqrt(self._search(cx, cy, np.inf)[0])
         rad = np.minimum(d_c + 2.0 * r, lim + r) * (1 + 1e-9) + 1e-9
@@ -582,13 +614,18 @@ class LaneMap:
         fast = n_pieces <= int(max_pieces)
         head = None
         if heading_deg is not None:
-            hd = np.broadcast_to(np.asarray(heading_deg, float), shape)  # a view: one value per group read
             first = pts[starts[:-1]]
-            head = hd[np.unravel_index(first, shape)] if len(shape) else np.full(first.size, float(hd))  # [G]: a group's first point's heading
+            if inner == 1:
+                hd = np.broadcast_to(np.asarray(heading_deg, float), shape)  # a view: one value per group read
+                head = hd[np.unravel_index(first, shape)] if len(shape) else np.full(first.size, float(hd))  # [G]: a group's first point's heading
+            else:
+                hd = np.asarray(heading_deg, float)
+                head = np.broadcast_to(hd.reshape(-1) if hd.ndim else hd, (n_rows,))[first]  # its first row's
             if not np.isfinite(head).any():
                 head = None
             else:
                 fast |= np.isfinite(head)  # headed groups: candidates within reach, filtered
+        fast &= ~void
         general = pts[np.repeat(~fast, size)]  # flat indices of the spread-out groups' points
         fg = np.flatnonzero(fast)
         d_eff = d_c
@@ -607,7 +644,8 @@ class LaneMap:
         sz = size[fg]
         g1 = np.cumsum(sz).astype(np.int64)
         return GroupedCandidates(shape, qx, qy, lim, pts, general, fg.astype(np.int64), fast_points, g1 - sz, g1,
-                                 cptr[:-1], cptr[1:], flat, starts, None, cx, cy, r, d_eff)
+                                 cptr[:-1], cptr[1:], flat, starts, None, cx, cy, r, d_eff, inner,
+                                 int(n_finite[fg].sum()))
 
     def _allowed(self, cand: np.ndarray, head: np.ndarray, tol_deg: float) -> np.ndarray:
         """``[G', C]`` bool: candidate segments (padded with -1) whose heading lies within

@@ -128,3 +128,45 @@ def test_compiled_edge_cases_match_the_numpy_form(annarbor_net):
         np.testing.assert_array_equal(b.lane, a.lane)
         for field in ("log_lik", "sigma_m"):
             np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9, equal_nan=True, err_msg=field)
+
+
+def test_rows_plan_gives_the_points_plan_answer_to_the_bit(annarbor_net):
+    """Pairs as rows (one group and direction per row, rows of a group scattered and
+    given in a grouping order): the same measurement as the per-point plan, to the bit,
+    with NaN points, a row and a whole group without a finite point, and a group off the
+    map; the numpy form of the rows agrees too."""
+    from icl_sumo.errors import IclError
+
+    lm = LaneMap.from_net(annarbor_net)
+    xy, cov, rng = _clouds(lm, seed=5, n_veh=40, n_pts=30)
+    n_veh, p = xy.shape[:2]
+    veh = rng.permutation(np.repeat(np.arange(n_veh), 3))  # three pairs per vehicle, scattered
+    r = veh.size
+    shift = 0.3 * rng.standard_normal((r, p, 2))  # each pair's own particles around its vehicle's cloud
+    x = np.ascontiguousarray(xy[veh, :, 0] + shift[..., 0])
+    y = np.ascontiguousarray(xy[veh, :, 1] + shift[..., 1])
+    x[7, :] = np.nan  # a row without a finite point
+    x[np.flatnonzero(veh == 9)] = np.nan  # a vehicle without a finite point
+    heading = rng.uniform(0, 360, n_veh)[veh]
+    heading[veh == 5] = np.nan  # a group of unknown direction
+    cov_r = cov[veh][:, None]
+    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, group=veh[:, None], heading_deg=heading[:, None])
+    o = np.argsort(veh, kind="stable")
+    flat = (o[:, None] * p + np.arange(p)).ravel()
+    a = road_measurement(lm, x, y, cov_r, compiled=True, order=flat, **kw)
+    b = road_measurement(lm, x, y, cov_r, compiled=True, row_order=o, **kw)
+    c = road_measurement(lm, x, y, cov_r, compiled=False, row_order=o, **kw)
+    np.testing.assert_array_equal(b.lane, a.lane)
+    np.testing.assert_array_equal(c.lane, a.lane)
+    for field in ("log_lik", "shift_m", "normal", "var_ratio", "sigma_m", "gain_per_m"):
+        np.testing.assert_array_equal(getattr(b, field), getattr(a, field), err_msg=field)
+        np.testing.assert_allclose(getattr(c, field), getattr(a, field), rtol=1e-9, atol=1e-12, err_msg=field)
+    assert (a.lane[7] == -1).all() and (a.lane[veh == 9] == -1).all()  # no lane for points without a value
+    assert (a.lane >= 0).sum() > 0.5 * a.lane.size
+    with pytest.raises(IclError, match="row_order"):
+        road_measurement(lm, x, y, cov_r, compiled=True, row_order=o, order=flat, **kw)
+    with pytest.raises(IclError, match="one group and direction per row"):
+        road_measurement(lm, x, y, cov_r, compiled=True, row_order=o,
+                         **{**kw, "group": np.arange(r * p).reshape(r, p)})
+    with pytest.raises(IclError, match="permutation"):
+        road_measurement(lm, x, y, cov_r, compiled=True, row_order=o[:-1], **kw)
