@@ -181,6 +181,17 @@ class EstimationConfig:
     # rounding (a run's numbers can then differ in the last digits, and a particle filter
     # can carry such a difference into a different resampling draw later in the run).
     compiled_kernels: bool = param(True, doc="road measurement in compiled loops (numba); false: the numpy reference")
+    # An update's road measurement holds about 18 float64 per (filter, member, particle) at
+    # once (positions, G C, measurement, conditioned states): 1.2 GB at penetration 1.0
+    # (40,000 pairs x 200 particles). Above this many points the filters are measured and
+    # conditioned in blocks (whole filters, neighbours together), which bounds that to
+    # ~18 x 8 B x this (150 MB); each filter's answer is the same whatever the blocks
+    # (rush hour at 1.0, 4 s: peak 2,483 MB in one block, 2,072 MB in blocks of 2^21).
+    update_block_points: int = param(
+        1 << 20, lo=1 << 10, hi=1 << 40,
+        doc="the road measurement of an update runs in blocks of filters of at most about this many "
+            "(member, particle) points (bounds its memory; the answers do not depend on it)",
+    )
     # The road likelihood is applied to fix errors that are correlated over seconds
     # (multipath, the receiver filter), so map matching every 0.1 s epoch over-counts the
     # same constraint and costs 5x more; every 5th epoch (2 Hz) gives the same accuracy on

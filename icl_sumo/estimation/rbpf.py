@@ -39,7 +39,6 @@ like :class:`icl_sumo.estimation.rbpf_exact.ExactRbpf`; seeded runs are bit-repr
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
@@ -49,9 +48,18 @@ from scipy.special import logsumexp
 from ..errors import IclError
 from ..gnss.solution import IB, IX, IY, kf_update
 from .config import EstimationConfig
-from .mapmatch import RoadMeasurement, road_log_likelihood, road_measurement, road_settings
-from .state_kernels import condition_pairs, condition_pairs_numpy, gather_particles, pair_moments
-
+from .mapmatch import (
+    RoadMeasurement,
+    road_log_likelihood,
+    road_measurement,
+    road_settings,
+)
+from .state_kernels import (
+    condition_pairs,
+    condition_pairs_numpy,
+    gather_particles,
+    pair_moments,
+)
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
 #: fix-error state (:func:`floor_covariance`, so the state absorbs it); the likelihood's
@@ -677,33 +685,15 @@ class FastRbpfBank:
                 quad = np.einsum("rps,rps->rp", c @ a_f, c)
                 ll[rows_r] += -0.5 * quad + np.einsum("rps,rs->rp", c, b_f)
             self._fresh[rows] = False
-            gc = self._pair_shift(pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
             cov_fix = np.asarray(fix.cov_xy_m2, float)[pv]
             unknown = self._heading_unknown(pv, fix)  # [K] matched to the lanes of both directions
             if conditioning:
                 if states is None:
                     states = self.pair_states(pf, pv, fix)
-                meas = self._road(pf, pv, fix, gc, states.mu, states.cov)
-                # a member standing still since its last update: the ratio to that update's
-                # likelihood (log_z), a moving one: a new factor (log_z = 0)
-                ll[rows] += np.add.reduceat(meas.log_lik - states.log_z, starts, axis=0)
-                self._note_fit(np.add.reduceat(meas.log_lik, starts, axis=0), rows, starts, pf.size)
-                self.log_w = normalise_log_weights(self.log_w + ll)
-                # the members' states conditioned on the road, what is stored of them (a
-                # standing member's parent, unconditioned, with this update's likelihood for
-                # the next ratio; a moving member's conditioned state), and the pairs'
-                # estimates, in one pass per pair (the numpy form: the reference)
-                cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
-                mu_s, cov_s, log_z_s, err, pcov = cond(np.exp(self.log_w), pf, states.mu, states.cov, meas, gc,
-                                                       states.standing)
-                if meas.lane is not None and hasattr(self.lane_map, "oneway"):
-                    one = np.asarray(self.lane_map.oneway, bool)
-                    lane = np.asarray(meas.lane)
-                    oneway = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
-                    unknown &= ~oneway  # a one-way street has one direction to match
-                del meas  # the measurement's [K, P] fields are done with: free them before the copies below
-                self._store(pf, dataclasses.replace(states, mu=mu_s, cov=cov_s, log_z=log_z_s))
+                err, pcov, oneway = self._condition(pf, pv, fix, states, starts, rows, ll)
+                unknown &= ~oneway  # a one-way street has one direction to match
             else:
+                gc = self._pair_shift(pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
                 if cfg.use_road:
                     lp = self.pair_log_likelihood(pf, pv, fix)
                     ll[rows] += np.add.reduceat(lp, starts, axis=0)
@@ -723,6 +713,116 @@ class FastRbpfBank:
             else:
                 self.last_pairs = self._pair_estimates(order, w, gc, post)
         return effective_sample_size(self.log_w)
+
+    def _condition(self, pf, pv, fix: FixInput, states: "PairStates", starts, rows, ll):
+        """The road part of :meth:`update` for pairs ``(pf[K], pv[K])`` grouped by filter
+        (``starts``, ``rows``: each filter's first pair and its row): each member's road
+        measurement (``G_i C_p`` and the positions made block by block), the filters' weights (``ll[F, P]``: the other log-likelihoods of this
+        update, added here), the members' conditioned states (stored for the next update,
+        after them the stored pairs that missed it) and the pairs' estimates. Returns
+        ``(err [K, 2], pcov [K, 2, 2], oneway [K])``, ``oneway``: members matched to a
+        one-way street.
+
+        The filters are taken in blocks of at most ``update_block_points`` points
+        (:meth:`_blocks`; whole filters, neighbours together), so that the ``[K, P]``
+        measurement is never whole in memory; every number of a filter is the same
+        whatever the blocks (its members' lanes are exact, its sums its own)."""
+        cfg = self.config
+        k, p = pf.size, self.n_particles
+        self._prune_stored(pf, states)
+        kept = self._stored
+        self.log_w = self.log_w.copy()  # changed block by block below: a new array, as before
+        n_all = k + len(self._stored_row)
+        # the new stored states: this update's pairs, then the kept ones (no concatenation)
+        mu_s, cov_s, log_z_s = np.empty((n_all, p, 2)), np.empty((n_all, 2, 2)), np.empty((n_all, p))
+        mu_s[k:], cov_s[k:], log_z_s[k:] = kept.mu, kept.cov, kept.log_z  # the kept pairs now, then freed
+        kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats)
+        self._stored = None
+        err, pcov = np.empty((k, 2)), np.empty((k, 2, 2))
+        oneway = np.zeros(k, bool)
+        one = np.asarray(self.lane_map.oneway, bool) if hasattr(self.lane_map, "oneway") else None
+        fit = np.full(self.n_filters, np.nan)
+        done = np.zeros(self.n_filters, bool)
+        members = np.diff(np.r_[starts, k])
+        cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
+        for seg in self._blocks(pf, pv, fix, starts):
+            if seg is None:  # one block: the arrays themselves, no copies
+                idx, st_b, s0, r_b = slice(None), states, starts, rows
+            else:
+                lo, hi = starts[seg], np.r_[starts, k][seg + 1]
+                idx = np.repeat(lo - np.cumsum(np.r_[0, (hi - lo)[:-1]]), hi - lo) + np.arange(int((hi - lo).sum()))
+                st_b = states.take(idx)
+                s0, r_b = np.r_[0, np.cumsum(hi - lo)[:-1]], rows[seg]
+            pf_b, pv_b = pf[idx], pv[idx]
+            gc_b = self._pair_shift(pf_b, pv_b, fix)  # [k_b, P, 2] G_i C_p (after the fresh conditioning)
+            meas = self._road(pf_b, pv_b, fix, gc_b, st_b.mu, st_b.cov)
+            # a member standing still since its last update: the ratio to that update's
+            # likelihood (log_z), a moving one: a new factor (log_z = 0)
+            ll[r_b] += np.add.reduceat(meas.log_lik - st_b.log_z, s0, axis=0)
+            # the fit under the weights before this update (as _note_fit)
+            fit[r_b] = logsumexp(self.log_w[r_b] + np.add.reduceat(meas.log_lik, s0, axis=0), axis=1) / \
+                members[seg if seg is not None else slice(None)]
+            self.log_w[r_b] = normalise_log_weights(self.log_w[r_b] + ll[r_b])
+            done[r_b] = True
+            if meas.lane is not None and one is not None:
+                lane = np.asarray(meas.lane)
+                oneway[idx] = np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=1)
+            # the members' states conditioned on the road, what is stored of them (a
+            # standing member's parent, unconditioned, with this update's likelihood for
+            # the next ratio; a moving member's conditioned state), and the pairs'
+            # estimates, in one pass per pair (the numpy form: the reference)
+            if seg is None:  # written in place: this update's pairs are the stored rows' head
+                heads = (mu_s[:k], cov_s[:k], log_z_s[:k], err, pcov)
+                got = cond(np.exp(self.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing, out=heads)
+                for a, o in zip(heads, got):
+                    if o is not a:  # (the numpy form makes its own arrays)
+                        a[...] = o
+            else:
+                got = cond(np.exp(self.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing)
+                for a, o in zip((mu_s, cov_s, log_z_s, err, pcov), got):
+                    a[idx] = o
+            del meas, got, gc_b
+        self.fit = fit
+        rest = ~done  # the filters without members: renormalised as every filter is once per update
+        self.log_w[rest] = normalise_log_weights(self.log_w[rest] + ll[rest])
+        self._stored_row = np.concatenate([pf, self._stored_row])
+        self._stored = PairStates(np.concatenate([states.key, kept.key]), mu_s, cov_s, log_z_s,
+                                  np.concatenate([states.standing, kept.standing]),
+                                  np.concatenate([states.t_s, kept.t_s]), np.concatenate([states.sats, kept.sats]))
+        return err, pcov, oneway
+
+    def _blocks(self, pf, pv, fix: FixInput, starts):
+        """The filters of an update in blocks for :meth:`_condition`: ``[None]`` (one
+        block) when the ``K * P`` points fit ``update_block_points``, else arrays of
+        filter segments (indices into ``starts``): filters sorted west to east by their
+        members' mean position and cut into runs of about that many points, so that a
+        block's vehicles are neighbours (a vehicle's lane candidates are planned once per
+        block it is in)."""
+        k, p = pf.size, self.n_particles
+        budget = max(int(self.config.update_block_points), 1)
+        if k * p <= budget:
+            return [None]
+        cnt = np.diff(np.r_[starts, k])
+        x = np.add.reduceat(np.asarray(fix.xy_m, float)[pv, 0], starts) / cnt
+        o = np.argsort(x, kind="stable")
+        cut = np.cumsum(cnt[o]) * p
+        n_blocks = int(np.ceil(k * p / budget))
+        b = np.minimum((cut - 1) * n_blocks // (k * p), n_blocks - 1)
+        return [np.sort(o[b == j]) for j in range(n_blocks) if np.any(b == j)]
+
+    def _prune_stored(self, pf: np.ndarray, states: "PairStates") -> None:
+        """Drop the stored pairs that this update renews (their states are in ``states``
+        now) or that are older than ``state_memory_s``: what is left are the members that
+        missed this update, kept for the next ones (:meth:`_condition` stores them after
+        this update's pairs). Idempotent."""
+        old_row, old = self._stored_row, self._stored
+        if not len(old_row):
+            return
+        keep = (_lookup_pairs(pf, states.key, old_row, old.key) < 0) & (
+            self._t_s - old.t_s <= self.config.state_memory_s)
+        if not keep.all():
+            idx = np.flatnonzero(keep)
+            self._stored_row, self._stored = old_row[idx], old.take(idx)
 
     def _heading_unknown(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:
         """``[K]`` members whose direction of travel is unknown (matched to the lanes of both
@@ -835,21 +935,6 @@ class FastRbpfBank:
         mu *= rho[:, None, None]
         cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
         return PairStates(key, mu, cov, log_z, self._standing(pv, fix), np.full(k, self._t_s), sats)
-
-    def _store(self, pf: np.ndarray, states: "PairStates") -> None:
-        """Keep this update's pair states, and the stored pairs that missed it for up to
-        ``state_memory_s`` (filters without members keep theirs too)."""
-        pf = np.asarray(pf, int)
-        old_row, old = self._stored_row, self._stored
-        keep = np.zeros(len(old_row), bool)
-        if len(old_row):
-            keep = (_lookup_pairs(pf, states.key, old_row, old.key) < 0) & (
-                self._t_s - old.t_s <= self.config.state_memory_s)
-        if keep.any():
-            self._stored_row = np.concatenate([pf, old_row[keep]])
-            self._stored = PairStates.concat(states, old.take(np.flatnonzero(keep)))
-        else:  # every stored pair is renewed: no copy
-            self._stored_row, self._stored = pf.copy(), states
 
     def _road(self, pf, pv, fix: FixInput, gc: np.ndarray, mu: np.ndarray, cov_m2: np.ndarray) -> RoadMeasurement:
         """The road measurement of every pair's particle positions ``xy_i - (gc + mu)``
@@ -974,6 +1059,7 @@ class FastRbpfBank:
         states = None
         if cfg.use_road and cfg.road_conditioning and pf.size:
             states = self.pair_states(pf, pv, fix)
+            self._prune_stored(pf, states)  # the stored pairs renewed now are done with: before the fusion reorders them
         if fusion is not None:
             self.fuse(*fusion, states=states, pair_filter=pf)
         ess = self.update(pf, pv, fix, states=states)

@@ -148,7 +148,7 @@ def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing
             cov_store[k, 1, 1] = q11
 
 
-def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
+def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
     """The members' fix-error states conditioned on their road measurement, what is stored
     of them, and each pair's estimates, in one compiled pass per pair (no ``[K, P]``
     temporaries).
@@ -163,7 +163,8 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
     cov_store [K, 2, 2], log_z_store [K, P], err [K, 2], pcov [K, 2, 2])`` with ``err`` the
     weighted mean conditioned fix error and ``pcov`` the covariance of the pair's position
     (the particles' weighted spread of ``G_i C_p + mu_p`` plus the conditioned ``C``).
-    :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
+    ``out``: the five arrays to write them to (C-contiguous float64 of those shapes, e.g.
+    views of larger ones), else new ones. :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
     order).
     """
     k, p = mu.shape[:2]
@@ -174,7 +175,14 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
     bad = [f"{n} {got}" for n, (got, want) in shapes.items() if tuple(got) != want]
     if bad or np.shape(w_f)[1:] != (p,) or (k and (np.min(pf) < 0 or np.max(pf) >= np.shape(w_f)[0])):
         raise ValueError(f"condition_pairs: shapes do not fit {k} pairs x {p} particles: {', '.join(bad) or 'w_f / pf'}")
-    outs = (np.empty((k, p, 2)), np.empty((k, 2, 2)), np.empty((k, p)), np.empty((k, 2)), np.empty((k, 2, 2)))
+    want = ((k, p, 2), (k, 2, 2), (k, p), (k, 2), (k, 2, 2))
+    if out is None:
+        outs = tuple(np.empty(w) for w in want)
+    else:
+        outs = tuple(out)
+        if len(outs) != 5 or any(o.shape != w or o.dtype != np.float64 or not o.flags.c_contiguous
+                                 for o, w in zip(outs, want)):
+            raise ValueError("condition_pairs: out must be five C-contiguous float64 arrays of shapes " + str(want))
     c = np.ascontiguousarray
     _condition_pairs(c(w_f, np.float64), c(pf, np.int64), c(mu, np.float64), c(cov, np.float64),
                      c(meas.shift_m, np.float64), c(meas.var_ratio, np.float64), c(meas.sigma_m, np.float64),
@@ -183,8 +191,9 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing):
     return outs
 
 
-def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing):
-    """The numpy form of :func:`condition_pairs` (the reference)."""
+def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing, out=None):
+    """The numpy form of :func:`condition_pairs` (the reference; ``out`` is not used: it
+    returns its own arrays)."""
     w = w_f[pf]  # [K, P] posterior weights of each pair's filter
     mu_post = mu - meas.shift_m
     coef = w * (meas.var_ratio - 1.0) / meas.sigma_m**2

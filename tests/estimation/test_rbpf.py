@@ -218,3 +218,42 @@ def test_ess_helper_bounds():
     assert np.isclose(effective_sample_size(lw)[0], 10.0)
     lw = np.log(np.r_[1.0, np.full(9, 1e-300)])[None]
     assert np.isclose(effective_sample_size(lw)[0], 1.0)
+
+
+def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, crossing):
+    """The road measurement and conditioning in blocks of filters (a small
+    ``update_block_points``) against one block: the same weights, particles, stored member
+    states and pair estimates at every step, with members that come and go (stored
+    states kept across missed updates) and fusion between the filters."""
+    sc, fis = crossing
+    fis = fis[:40]
+    v = len(sc.ids)
+    banks = [FastRbpfBank(estimation_config(n_particles=100, update_block_points=b), grid_lane_map,
+                          np.random.default_rng(3)) for b in (1 << 30, 1 << 10)]
+    members = np.random.default_rng(7)  # who hears whom: the same draws for both banks
+    n_f = 6
+    blocked = False
+    for k, fi in enumerate(fis):
+        take = members.random((n_f, v)) < 0.6
+        pf, pv = np.nonzero(take)
+        fusion = None
+        if k % 4 == 3:  # filter 0 takes half its particles from filter 1
+            fusion = (np.array([0, 0]), np.array([0, 1]), np.array([50, 50]))
+        steps = []
+        for bank in banks:
+            bank.set_satellites(fi.prn)
+            if bank.n_filters == 0:
+                bank.set_filters([f"f{i}" for i in range(n_f)])
+            steps.append(bank.step(0.1 if k else 0.0, pf, pv, fi, fusion=fusion))
+        a, b = banks
+        blocked |= len(b._blocks(pf, pv, fi, np.flatnonzero(np.r_[True, pf[1:] != pf[:-1]]))) > 1
+        np.testing.assert_array_equal(a.bias_m, b.bias_m)
+        np.testing.assert_array_equal(a.log_w, b.log_w)
+        np.testing.assert_array_equal(a.fit, b.fit)
+        np.testing.assert_array_equal(a._stored_row, b._stored_row)
+        for field in ("key", "mu", "cov", "log_z", "standing", "t_s", "sats"):
+            np.testing.assert_array_equal(getattr(a._stored, field), getattr(b._stored, field), err_msg=field)
+        for field in ("bias_m", "bias_cov_m2", "ess", "resampled", "pair_error_m", "pair_cov_m2"):
+            np.testing.assert_array_equal(getattr(steps[0], field), getattr(steps[1], field), err_msg=field)
+    assert blocked  # the small budget did split the update
+    assert len(banks[0]._stored_row) > len(pf)  # members that missed the last update are kept
