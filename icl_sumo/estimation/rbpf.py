@@ -55,6 +55,7 @@ from .mapmatch import (
     road_settings,
 )
 from .state_kernels import (
+    compact_rows,
     condition_pairs,
     condition_pairs_numpy,
     gather_particles,
@@ -340,6 +341,13 @@ class PairStates:
         return PairStates(self.key[idx], self.mu[idx], self.cov[idx], self.log_z[idx], self.standing[idx],
                           self.t_s[idx], self.sats[idx])
 
+    def keep(self, idx: np.ndarray) -> "PairStates":
+        """:meth:`take` of increasing rows ``idx``, the large arrays compacted in place
+        (:func:`.state_kernels.compact_rows`: this object's arrays are changed; no copy of
+        their size). For the bank's own stored states, which nothing else holds."""
+        return PairStates(self.key[idx], compact_rows(self.mu, idx), self.cov[idx], compact_rows(self.log_z, idx),
+                          self.standing[idx], self.t_s[idx], self.sats[idx])
+
     @staticmethod
     def empty(n_particles: int) -> "PairStates":
         return PairStates(np.zeros(0, np.uint64), np.zeros((0, n_particles, 2)), np.zeros((0, 2, 2)),
@@ -559,7 +567,10 @@ class FastRbpfBank:
         src = np.repeat(np.arange(len(self._stored_row)), cnt)
         within = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         self._stored_row = order[np.repeat(lo, cnt) + within]
-        self._stored = self._stored.take(src)
+        if src.size == len(self._stored.key) and np.array_equal(src, np.arange(src.size)):
+            return  # every pair follows its filter once, in order: renumbered, no copy
+        # (pairs dropped only: compacted in place; a split copies)
+        self._stored = self._stored.keep(src) if src.size < 2 or np.all(src[1:] > src[:-1]) else self._stored.take(src)
 
     # -- filter steps ---------------------------------------------------------------------
     def predict(self, dt_s: float) -> None:
@@ -822,7 +833,7 @@ class FastRbpfBank:
             self._t_s - old.t_s <= self.config.state_memory_s)
         if not keep.all():
             idx = np.flatnonzero(keep)
-            self._stored_row, self._stored = old_row[idx], old.take(idx)
+            self._stored_row, self._stored = old_row[idx], old.keep(idx)
 
     def _heading_unknown(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:
         """``[K]`` members whose direction of travel is unknown (matched to the lanes of both

@@ -218,3 +218,28 @@ def pair_moments(w: np.ndarray, gc: np.ndarray, mu: np.ndarray, cov: np.ndarray)
     d = dev - mean[:, None, :]
     pcov = np.swapaxes(d * w[..., None], 1, 2) @ d + cov  # batched matmul, not a 3-operand einsum
     return np.einsum("kp,kpi->ki", w, mu), pcov
+
+
+@njit(cache=True, nogil=True)
+def _compact(a2d, src):
+    for i in range(src.size):
+        j = src[i]
+        if j != i:
+            for c in range(a2d.shape[1]):
+                a2d[i, c] = a2d[j, c]
+
+
+def compact_rows(a: np.ndarray, src: np.ndarray) -> np.ndarray:
+    """``a[src]`` for strictly increasing ``src``, made in place: row ``src[i]`` moves to row
+    ``i`` (``src[i] >= i``, so no row is overwritten before it is read) and the first
+    ``len(src)`` rows are returned as a view, with no copy of the array's size (the
+    stored member states are hundreds of MB at penetration 1.0). ``a`` is changed; arrays
+    that are not C-contiguous, or ``src`` that is not increasing, get ``a[src]``."""
+    src = np.asarray(src, np.int64)
+    n = src.size
+    if (not a.flags.c_contiguous or a.ndim == 0 or (n and (src[0] < 0 or src[-1] >= a.shape[0]))
+            or (n > 1 and not np.all(src[1:] > src[:-1]))):
+        return a[src]
+    if n and a.size:
+        _compact(a.reshape(a.shape[0], -1), src)
+    return a[:n]

@@ -1,6 +1,7 @@
 """The compiled gather of the members' particle states equals the numpy reference."""
 
 import numpy as np
+import pytest
 
 from icl_sumo.estimation.state_kernels import gather_particles, gather_particles_numpy
 
@@ -84,3 +85,24 @@ def test_state_kernels_refuse_indices_out_of_range():
         gather_particles(mu, log_z, np.array([0]), np.array([0]), np.full((2, 5), 5))
     with pytest.raises(ValueError, match="out of range"):
         gather_particles(mu, log_z, np.array([0]), np.array([0]), np.zeros((2, 6), int))
+
+
+def test_compact_rows_equals_the_fancy_index_and_works_in_place():
+    from icl_sumo.estimation.state_kernels import compact_rows
+
+    rng = np.random.default_rng(4)
+    for shape in ((50, 7, 2), (50, 7), (50,)):
+        a = rng.standard_normal(shape)
+        for src in (np.sort(rng.choice(50, 20, replace=False)), np.arange(50), np.arange(0), np.array([49])):
+            b = a.copy()
+            want = a[src]
+            got = compact_rows(b, src)
+            np.testing.assert_array_equal(got, want)
+            assert np.shares_memory(got, b) or got.size == 0  # no copy: a view of the compacted array
+    a = rng.standard_normal((10, 3))
+    for src in (np.array([3, 1]), np.array([2, 2]), np.array([0, 11])):  # not increasing, repeated, out of range
+        if src.max() < 10:
+            np.testing.assert_array_equal(compact_rows(a.copy(), src), a[src])
+        else:
+            with pytest.raises(IndexError):
+                compact_rows(a.copy(), src)
