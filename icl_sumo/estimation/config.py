@@ -187,6 +187,15 @@ class EstimationConfig:
     # conditioned in blocks (whole filters, neighbours together), which bounds that to
     # ~18 x 8 B x this (150 MB); each filter's answer is the same whatever the blocks
     # (rush hour at 1.0, 4 s: peak 2,483 MB in one block, 2,072 MB in blocks of 2^21).
+    # The stored states (a member that misses an update keeps its state state_memory_s)
+    # are about twice an update's pairs: 340 MB per bank at penetration 1.0 in float64.
+    # float32 halves that; its rounding (6e-8 of the value: below 1 um for a fix error of
+    # metres, 1e-6 of a log-likelihood) is far below anything the filters resolve
+    # (docs/results.md, "Speed": the accuracy over seeds with and without).
+    store_float32: bool = param(
+        True, doc="keep the members' stored states (mu, log_z, kept between updates) in float32: half their "
+                  "memory; false: float64 (the former numbers to the bit)",
+    )
     update_block_points: int = param(
         1 << 20, lo=1 << 10, hi=1 << 40,
         doc="the road measurement of an update runs in blocks of filters of at most about this many "

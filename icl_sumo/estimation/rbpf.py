@@ -326,7 +326,8 @@ class PairStates:
     else 0; standing: ``[K]`` bool, the member stands still (stored: stood at its last
     update; its ``mu, cov`` are then the unconditioned parent); t_s: ``[K]`` time of the
     pair's last update (the bank's clock) [s]; sats: ``[K]`` uint64 bit mask of the
-    member's satellites then (a change renews its fix error).
+    member's satellites then (a change renews its fix error). The bank's stored states
+    keep ``mu`` and ``log_z`` in float32 with ``estimation.store_float32``.
     """
 
     key: np.ndarray
@@ -352,12 +353,6 @@ class PairStates:
     def empty(n_particles: int) -> "PairStates":
         return PairStates(np.zeros(0, np.uint64), np.zeros((0, n_particles, 2)), np.zeros((0, 2, 2)),
                           np.zeros((0, n_particles)), np.zeros(0, bool), np.zeros(0), np.zeros(0, np.uint64))
-
-    @staticmethod
-    def concat(a: "PairStates", b: "PairStates") -> "PairStates":
-        return PairStates(*(np.concatenate([x, y]) for x, y in zip(
-            (a.key, a.mu, a.cov, a.log_z, a.standing, a.t_s, a.sats),
-            (b.key, b.mu, b.cov, b.log_z, b.standing, b.t_s, b.sats))))
 
 
 def _pair_hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
@@ -745,7 +740,8 @@ class FastRbpfBank:
         self.log_w = self.log_w.copy()  # changed block by block below: a new array, as before
         n_all = k + len(self._stored_row)
         # the new stored states: this update's pairs, then the kept ones (no concatenation)
-        mu_s, cov_s, log_z_s = np.empty((n_all, p, 2)), np.empty((n_all, 2, 2)), np.empty((n_all, p))
+        dtype = np.float32 if cfg.store_float32 else np.float64  # the stored states' (their memory: config)
+        mu_s, cov_s, log_z_s = np.empty((n_all, p, 2), dtype), np.empty((n_all, 2, 2)), np.empty((n_all, p), dtype)
         mu_s[k:], cov_s[k:], log_z_s[k:] = kept.mu, kept.cov, kept.log_z  # the kept pairs now, then freed
         kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats)
         self._stored = None

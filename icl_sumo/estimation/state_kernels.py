@@ -45,8 +45,8 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
     """In place: pair ``pairs[i]`` (distinct) takes its particles' states from the ancestors
     ``anc[anc_row[i], :]``: ``mu[k, p] <- mu[k, a[p]]``, ``log_z[k, p] <- log_z[k, a[p]]``.
 
-    ``mu[K, P, 2]``, ``log_z[K, P]`` float64; ``anc[R, P]`` int. Arrays that are not
-    C-contiguous float64 take the numpy path (the same result).
+    ``mu[K, P, 2]``, ``log_z[K, P]`` float64 (or both float32: the stored states);
+    ``anc[R, P]`` int. Other arrays take the numpy path (the same result).
     """
     pairs = np.asarray(pairs, np.int64)
     if pairs.size == 0:
@@ -59,7 +59,7 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
             or pairs.min() < 0 or pairs.max() >= k or anc_row.min() < 0 or anc_row.max() >= anc.shape[0]
             or (anc.size and (anc.min() < 0 or anc.max() >= p))):
         raise ValueError(f"gather_particles: indices out of range for states of shape {mu.shape}")
-    ok = (mu.dtype == np.float64 and log_z.dtype == np.float64 and mu.flags.c_contiguous
+    ok = (mu.dtype in (np.float64, np.float32) and log_z.dtype == mu.dtype and mu.flags.c_contiguous
           and log_z.flags.c_contiguous and mu.ndim == 3 and mu.shape[2] == 2)
     if ok:
         _gather(mu, log_z, pairs, anc_row, anc)
@@ -164,7 +164,8 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
     weighted mean conditioned fix error and ``pcov`` the covariance of the pair's position
     (the particles' weighted spread of ``G_i C_p + mu_p`` plus the conditioned ``C``).
     ``out``: the five arrays to write them to (C-contiguous float64 of those shapes, e.g.
-    views of larger ones), else new ones. :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
+    views of larger ones; ``mu_store`` and ``log_z_store`` may be float32: rounded as
+    written), else new ones. :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
     order).
     """
     k, p = mu.shape[:2]
@@ -180,9 +181,11 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
         outs = tuple(np.empty(w) for w in want)
     else:
         outs = tuple(out)
-        if len(outs) != 5 or any(o.shape != w or o.dtype != np.float64 or not o.flags.c_contiguous
-                                 for o, w in zip(outs, want)):
-            raise ValueError("condition_pairs: out must be five C-contiguous float64 arrays of shapes " + str(want))
+        kinds = ((np.float64, np.float32), (np.float64,), (np.float64, np.float32), (np.float64,), (np.float64,))
+        if len(outs) != 5 or any(o.shape != w or o.dtype not in k or not o.flags.c_contiguous
+                                 for o, w, k in zip(outs, want, kinds)):
+            raise ValueError("condition_pairs: out must be five C-contiguous arrays of shapes " + str(want) +
+                             ", float64 (the stored mu and log_z may be float32)")
     c = np.ascontiguousarray
     _condition_pairs(c(w_f, np.float64), c(pf, np.int64), c(mu, np.float64), c(cov, np.float64),
                      c(meas.shift_m, np.float64), c(meas.var_ratio, np.float64), c(meas.sigma_m, np.float64),

@@ -257,3 +257,21 @@ def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, cross
             np.testing.assert_array_equal(getattr(steps[0], field), getattr(steps[1], field), err_msg=field)
     assert blocked  # the small budget did split the update
     assert len(banks[0]._stored_row) > len(pf)  # members that missed the last update are kept
+
+
+def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing):
+    """The stored member states in float32 (the default) against float64: the stored
+    arrays take the chosen type, and the filter's corrected positions stay within
+    millimetres of the float64 filter's over 6 s of updates (rounding of 6e-8, far below
+    what the road measurement resolves)."""
+    sc, fis = crossing
+    fis = fis[:60]
+    runs = {}
+    for f32 in (True, False):
+        raw, cor, ess, bank = run_single(estimation_config(n_particles=100, store_float32=f32), grid_lane_map, sc,
+                                         fis, seed=9)
+        runs[f32] = cor
+        want = np.float32 if f32 else np.float64
+        assert bank._stored.mu.dtype == want and bank._stored.log_z.dtype == want
+    assert runs[True][-1] < 0.5 * raw[-1]  # both filters do their job
+    np.testing.assert_allclose(runs[True], runs[False], atol=5e-3)
