@@ -223,8 +223,9 @@ def road_measurement(
     together, when the caller knows it (:meth:`LaneMap.grouped_candidates`): the positions
     then stay in the caller's order, with no sorted copy in or out.
 
-    ``row_order`` (with ``group``, compiled only): positions ``[R, n]`` whose ``group``
-    and ``heading_deg`` are one per row (``[R]`` or ``[R, 1]``, e.g. the particles of one
+    ``row_order`` (with ``group``): positions ``[R, n]`` (or ``[..., n]``, rows in C order)
+    whose ``group`` and direction are one per row (``group`` ``[R]`` or ``[R, 1]``,
+    ``heading_deg`` / ``vel_mps`` ``[R, 1]``; e.g. the particles of one
     (filter, member) pair), the rows in an order that keeps each group's together. The
     lane map then plans per row (no index array of the positions' size; the same answer
     to the bit).
@@ -246,9 +247,10 @@ def road_measurement(
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
                                  min_sigma_m, map_sigma_m, order, row_order)
     if row_order is not None:  # the numpy form plans per position: the rows' values for each position
-        group = np.broadcast_to(_per_row(group, x.shape)[:, None], x.shape).reshape(x.shape)
+        lead = x.shape[:-1] + (1,)
+        group = np.broadcast_to(_per_row(group, x.shape).reshape(lead), x.shape)
         if heading is not None:
-            heading = np.broadcast_to(_per_row(heading, x.shape)[:, None], x.shape).reshape(x.shape)
+            heading = np.broadcast_to(_per_row(heading, x.shape).reshape(lead), x.shape)
         row_order = np.asarray(row_order, np.int64).ravel()
         inner = x.shape[-1]
         order = (row_order[:, None] * inner + np.arange(inner)).ravel()
@@ -282,7 +284,10 @@ def _per_row(values, shape: tuple) -> np.ndarray:
         v = v[..., 0]
     elif v.ndim == len(shape) and v.shape[-1] == shape[-1] and shape[-1] > 1:
         b = np.broadcast_to(v, shape)
-        if b.strides[-1] != 0 and not (b == b[..., :1]).all():
+        same = b == b[..., :1]
+        if np.issubdtype(b.dtype, np.floating):
+            same |= np.isnan(b) & np.isnan(b[..., :1])  # an unknown direction is the same unknown
+        if b.strides[-1] != 0 and not same.all():
             raise IclError(f"road_measurement: row_order needs one group and direction per row; got values that "
                            f"change along the rows of {shape}; fix: pass them per row ([R] or [R, 1])")
         v = b[..., 0]
@@ -314,6 +319,9 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
             per_row = shape[-1]
             group = _per_row(group, shape)
             heading = None if heading is None else _per_row(heading, shape)
+            if per_row == 1:  # rows of one point: the points' plan, in the rows' order
+                group = group.reshape(shape)
+                heading = None if heading is None else heading.reshape(shape)
         plan = lane_map.grouped_candidates(x, y, group, max_dist_m=max_dist_m, heading_deg=heading,
                                            heading_tol_deg=heading_tol_deg, order=row_order if per_row > 1 else order,
                                            inner=per_row)

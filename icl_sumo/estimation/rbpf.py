@@ -611,13 +611,26 @@ class FastRbpfBank:
         out[o] = lp
         return out
 
-    def _pair_shift(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput) -> np.ndarray:
+    @staticmethod
+    def _shift_width(pf: np.ndarray) -> int:
+        """The padded width of :meth:`_pair_shift` for pairs ``pf`` (their largest member
+        count), or 0 for the plain gather (when padding would waste more than it saves)."""
+        k = len(pf)
+        if k == 0:
+            return 0
+        cnt = np.unique(pf, return_counts=True)[1]
+        m = int(cnt.max())
+        return 0 if cnt.size * m > 4 * k else m
+
+    def _pair_shift(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput, width: int | None = None) -> np.ndarray:
         """``G_i @ C_{f,p}`` for pairs ``(f, i)``: ``[K, P, 2]`` (m).
 
         One batched matmul per filter over its members' stacked ``G`` (padded to the
         largest member count), ``[F', P, S] @ [F', S, 2 M]``, instead of gathering the
         ``[K, P, S]`` particles of every pair; the plain gather when padding would waste
-        more than it saves.
+        more than it saves. ``width`` (:meth:`_shift_width` of a larger set of pairs): that
+        form and padding instead of this set's own, so that a block of an update gets
+        each pair's shift from the same matrix shapes, hence the same bits, as the whole.
         """
         g = np.asarray(fix.bias_to_xy, float)[pv]  # [K, 2, S]
         k, s = len(pf), g.shape[-1]
@@ -626,9 +639,11 @@ class FastRbpfBank:
         cnt = np.bincount(frow, minlength=len(rows))
         slot = np.empty(k, dtype=int)
         slot[order] = np.arange(k) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        m = int(cnt.max()) if k else 0
-        if len(rows) * m > 4 * k:
+        m = self._shift_width(pf) if width is None else int(width)
+        if m == 0 or k == 0:
             return self.bias_m[pf] @ np.swapaxes(g, 1, 2)
+        if m < int(cnt.max()):
+            raise ValueError(f"_pair_shift: width {m} is less than a filter's {int(cnt.max())} members")
         gp = np.zeros((len(rows), m, 2, s))
         gp[frow, slot] = g
         sh = self.bias_m[rows] @ gp.reshape(len(rows), 2 * m, s).transpose(0, 2, 1)  # [F', P, 2M]
@@ -752,6 +767,7 @@ class FastRbpfBank:
         done = np.zeros(self.n_filters, bool)
         members = np.diff(np.r_[starts, k])
         cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
+        width = self._shift_width(pf)  # the whole update's form of G C, for every block
         for seg in self._blocks(pf, pv, fix, starts):
             if seg is None:  # one block: the arrays themselves, no copies
                 idx, st_b, s0, r_b = slice(None), states, starts, rows
@@ -761,7 +777,7 @@ class FastRbpfBank:
                 st_b = states.take(idx)
                 s0, r_b = np.r_[0, np.cumsum(hi - lo)[:-1]], rows[seg]
             pf_b, pv_b = pf[idx], pv[idx]
-            gc_b = self._pair_shift(pf_b, pv_b, fix)  # [k_b, P, 2] G_i C_p (after the fresh conditioning)
+            gc_b = self._pair_shift(pf_b, pv_b, fix, width)  # [k_b, P, 2] G_i C_p (after the fresh conditioning)
             meas = self._road(pf_b, pv_b, fix, gc_b, st_b.mu, st_b.cov)
             # a member standing still since its last update: the ratio to that update's
             # likelihood (log_z), a moving one: a new factor (log_z = 0)
@@ -802,7 +818,8 @@ class FastRbpfBank:
         """The filters of an update in blocks for :meth:`_condition`: ``[None]`` (one
         block) when the ``K * P`` points fit ``update_block_points``, else arrays of
         filter segments (indices into ``starts``): filters sorted west to east by their
-        members' mean position and cut into runs of about that many points, so that a
+        members' mean position and cut into runs of about that many points (a block may
+        exceed it by one filter's points), so that a
         block's vehicles are neighbours (a vehicle's lane candidates are planned once per
         block it is in)."""
         k, p = pf.size, self.n_particles

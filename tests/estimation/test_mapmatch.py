@@ -170,3 +170,27 @@ def test_rows_plan_gives_the_points_plan_answer_to_the_bit(annarbor_net):
                          **{**kw, "group": np.arange(r * p).reshape(r, p)})
     with pytest.raises(IclError, match="permutation"):
         road_measurement(lm, x, y, cov_r, compiled=True, row_order=o[:-1], **kw)
+
+
+def test_rows_of_one_point_and_rows_in_more_dimensions(annarbor_net):
+    """row_order with rows of one point, positions [A, B, n] (numpy form too), and a
+    per-point direction that is NaN along a whole row: the answer of the points' plan."""
+    lm = LaneMap.from_net(annarbor_net)
+    xy, cov, rng = _clouds(lm, seed=8, n_veh=12, n_pts=8)
+    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3)
+    g = np.arange(12)
+    one = road_measurement(lm, xy[:, :1, 0], xy[:, :1, 1], cov[:, None], compiled=True, group=g[:, None],
+                           row_order=np.arange(12), **kw)
+    ref = road_measurement(lm, xy[:, :1, 0], xy[:, :1, 1], cov[:, None], compiled=True, group=g[:, None], **kw)
+    np.testing.assert_array_equal(one.log_lik, ref.log_lik)
+    x3, y3 = xy[..., 0].reshape(3, 4, 8), xy[..., 1].reshape(3, 4, 8)
+    head = np.repeat(rng.uniform(0, 360, 12)[:, None], 8, axis=1)  # per point, constant along each row
+    head[2] = np.nan
+    head3 = head.reshape(3, 4, 8)
+    cov3 = cov.reshape(3, 4, 2, 2)[:, :, None]
+    base = road_measurement(lm, x3, y3, cov3, compiled=True, group=g.reshape(3, 4, 1), heading_deg=head3, **kw)
+    for compiled in (True, False):
+        got = road_measurement(lm, x3, y3, cov3, compiled=compiled, group=g.reshape(3, 4, 1), heading_deg=head3,
+                               row_order=np.arange(12), **kw)
+        np.testing.assert_array_equal(got.lane, base.lane)
+        np.testing.assert_allclose(got.log_lik, base.log_lik, rtol=1e-9, atol=1e-12)

@@ -275,3 +275,24 @@ def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing
         assert bank._stored.mu.dtype == want and bank._stored.log_z.dtype == want
     assert runs[True][-1] < 0.5 * raw[-1]  # both filters do their job
     np.testing.assert_allclose(runs[True], runs[False], atol=5e-3)
+
+
+def test_a_block_gets_the_shifts_of_the_whole_update(grid_lane_map, crossing):
+    """G C of a block of filters, given the whole update's width, equals its rows of the
+    whole update's G C to the bit, also where the block alone would take the other form
+    (one filter with many members beside filters with one)."""
+    sc, fis = crossing
+    fi = fis[0]
+    v = len(sc.ids)
+    bank = FastRbpfBank(estimation_config(n_particles=50), grid_lane_map, np.random.default_rng(1))
+    bank.set_satellites(fi.prn)
+    bank.set_filters([f"f{i}" for i in range(8)])
+    pf = np.r_[np.zeros(v, int), np.arange(1, 8)]  # filter 0 hears everyone, the others one vehicle each
+    pv = np.r_[np.arange(v), np.arange(7) % v]
+    whole = bank._pair_shift(pf, pv, fi)
+    width = bank._shift_width(pf)
+    block = np.flatnonzero(pf >= 1)  # alone: one member per filter, so no padding would be chosen
+    assert bank._shift_width(pf[block]) != width
+    np.testing.assert_array_equal(bank._pair_shift(pf[block], pv[block], fi, width), whole[block])
+    with pytest.raises(ValueError, match="width"):
+        bank._pair_shift(pf, pv, fi, 1)
