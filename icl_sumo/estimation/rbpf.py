@@ -783,8 +783,8 @@ class FastRbpfBank:
             # likelihood (log_z), a moving one: a new factor (log_z = 0)
             ll[r_b] += np.add.reduceat(meas.log_lik - st_b.log_z, s0, axis=0)
             # the fit under the weights before this update (as _note_fit)
-            fit[r_b] = logsumexp(self.log_w[r_b] + np.add.reduceat(meas.log_lik, s0, axis=0), axis=1) / \
-                members[seg if seg is not None else slice(None)]
+            fit[r_b] = self._fit_of(r_b, np.add.reduceat(meas.log_lik, s0, axis=0),
+                                    members[seg if seg is not None else slice(None)])
             self.log_w[r_b] = normalise_log_weights(self.log_w[r_b] + ll[r_b])
             done[r_b] = True
             if meas.lane is not None and one is not None:
@@ -899,10 +899,14 @@ class FastRbpfBank:
         road likelihoods now (how well the particles put the members on their lanes,
         whatever was counted before); NaN for filters without members this update.
         ``road_ll[R, P]``: the members' summed log road likelihoods of the filters ``rows``."""
-        members = np.diff(np.r_[starts, n_pairs])
         fit = np.full(self.n_filters, np.nan)
-        fit[rows] = logsumexp(self.log_w[rows] + road_ll, axis=1) / members
+        fit[rows] = self._fit_of(rows, road_ll, np.diff(np.r_[starts, n_pairs]))
         self.fit = fit
+
+    def _fit_of(self, rows: np.ndarray, road_ll: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """``[R]`` the fit (:meth:`_note_fit`) of filters ``rows`` with ``members[R]`` members
+        whose summed log road likelihoods are ``road_ll[R, P]``, under the current weights."""
+        return logsumexp(self.log_w[rows] + road_ll, axis=1) / members
 
     # -- the members' road-conditioned fix errors ------------------------------------------
     def _standing(self, pv: np.ndarray, fix: FixInput) -> np.ndarray:
