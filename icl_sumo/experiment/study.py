@@ -8,7 +8,7 @@ one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every
 
 - ``study_runs.csv``: one row per run and mechanism, the arm and its settings, the seed,
   and every statistic (the overall summary row, the host vehicle's row as ``host_*``, and
-  the channel's figures as mechanism ``channel``);
+  the per-run figures (the channel's, and what the run cost) as mechanism ``run``);
 - ``study_table.csv``: per cell, mechanism and statistic the mean over seeds and its 95 %
   t-interval over seeds (tidy, one row each, :func:`icl_sumo.experiment.sweep.seed_intervals`);
 - ``study_table.md``: the same as a Markdown table (mechanisms by their labels), and the
@@ -66,13 +66,17 @@ from .sweep import RunsFailed, SweepPoint, _column, _is_complete, _point_overrid
 STUDY_MARKER = "study.json"
 
 #: The statistics a study may name: a summary row's (the overall row of each mechanism),
-#: the host vehicle's (``host_`` + a summary statistic) and the channel's (per run).
+#: the host vehicle's (``host_`` + a summary statistic) and the run's: the channel's
+#: figures and what the run cost (wall seconds per simulated second, peak memory), so a
+#: study can weigh a setting's accuracy against its price.
 SUMMARY_STATISTICS = ("rmse_m", "mean_m", "p95_m", "reduction_pct", "coverage95", "nees_median", "spread_m",
                       "common_rmse_m")
 HOST_STATISTICS = tuple(f"host_{s}" for s in ("rmse_m", "mean_m", "p95_m", "reduction_pct"))
 CHANNEL_STATISTICS = ("loss_share", "host_within_er", "host_within_mr", "connected_mean")
-STATISTICS = SUMMARY_STATISTICS + HOST_STATISTICS + CHANNEL_STATISTICS
-_CHANNEL = "channel"
+COST_STATISTICS = ("wall_per_sim_s", "peak_rss_mb")
+RUN_STATISTICS = CHANNEL_STATISTICS + COST_STATISTICS
+STATISTICS = SUMMARY_STATISTICS + HOST_STATISTICS + RUN_STATISTICS
+_RUN = "run"
 
 
 @dataclass(frozen=True)
@@ -341,9 +345,9 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
     runs = collect_study(study, out)
     keys = ["arm", *study.keys]
     ci = seed_intervals(runs, keys, statistics=study.metrics)
-    ci = ci[ci["n_seeds"] > 0]  # a statistic of other rows (the channel's, or a mechanism's)
+    ci = ci[ci["n_seeds"] > 0]  # a statistic of other rows (the run's, or a mechanism's)
     if study.mechanisms is not None:
-        ci = ci[ci["mechanism"].isin([*study.mechanisms, _CHANNEL])]
+        ci = ci[ci["mechanism"].isin([*study.mechanisms, _RUN])]
     ci = ci.assign(paired=False)
     paired = paired_differences(study, runs)
     if study.mechanisms is not None and not paired.empty:  # the table's mechanisms, in both of its parts
@@ -386,14 +390,26 @@ def _host_row(summary: pd.DataFrame, host: str) -> pd.DataFrame:
     return h[["mechanism", *keep]].rename(columns={c: f"host_{c}" for c in keep})
 
 
-def channel_statistics(run_dir: Path, host: str | None) -> dict:
-    """Per run: the share of packets lost (attempted within MR but not delivered), the
-    mean number of connected vehicles, and (with a host) the mean number of other
-    connected vehicles within ER and within MR of the host (true positions, per epoch)."""
+def run_statistics(run_dir: Path, host: str | None, metrics: Sequence[str] = RUN_STATISTICS) -> dict:
+    """Per run, those of :data:`RUN_STATISTICS` in ``metrics``: the share of packets lost
+    (attempted within MR but not delivered), the mean number of connected vehicles, with
+    a host the mean number of other connected vehicles within ER and within MR of the host
+    (true positions, per epoch); what the run cost: wall seconds per simulated second of
+    the measured period (``measured_wall_s / simulated_s`` of the manifest: without the
+    start-up and the figures; it counts whatever else shared the machine, so a study that
+    weighs it runs one worker at a time) and the process's peak memory [MB]."""
     manifest = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
+    row: dict = {}
+    if "wall_per_sim_s" in metrics:
+        wall, sim = manifest.get("measured_wall_s"), manifest.get("simulated_s")
+        row["wall_per_sim_s"] = round(wall / sim, 4) if wall is not None and sim else np.nan
+    if "peak_rss_mb" in metrics:
+        row["peak_rss_mb"] = manifest.get("peak_rss_mb", np.nan)
+    if not set(metrics) & set(CHANNEL_STATISTICS):
+        return row
     d = manifest.get("dsrc", {})
     att, dlv = d.get("packets_attempted"), d.get("packets_delivered")
-    row = {"loss_share": round(1.0 - dlv / att, 4) if att else np.nan}
+    row["loss_share"] = round(1.0 - dlv / att, 4) if att else np.nan
     cfg = tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8")).get("dsrc", {})
     table = pd.read_csv(run_dir / "vehicles.csv", usecols=["t_s", "vehicle_id", "x_m", "y_m"],
                         dtype={"vehicle_id": str})
@@ -407,7 +423,7 @@ def channel_statistics(run_dir: Path, host: str | None) -> dict:
 
 def collect_study(study: Study, out: Path) -> pd.DataFrame:
     """``study_runs.csv``: per complete run and mechanism, the arm, its settings, the seed
-    and every statistic; the channel's figures as mechanism ``channel``."""
+    and every statistic; the per-run figures (channel, cost) as mechanism ``run``."""
     rows = []
     keys = study.keys
     for arm in study.arms:
@@ -419,9 +435,9 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
             t = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
             if study.host is not None:
                 t = t.merge(_host_row(s, study.host), on="mechanism", how="left")
-            if set(study.metrics) & set(CHANNEL_STATISTICS):  # they read the run's vehicles.csv
-                t = pd.concat([t, pd.DataFrame([{"mechanism": _CHANNEL, **channel_statistics(run_dir, study.host)}])],
-                              ignore_index=True)
+            if set(study.metrics) & set(RUN_STATISTICS):
+                per_run = run_statistics(run_dir, study.host, study.metrics)
+                t = pd.concat([t, pd.DataFrame([{"mechanism": _RUN, **per_run}])], ignore_index=True)
             cell = dict(pt.settings)
             t.insert(0, "seed", pt.seed)
             for k in reversed(keys):
@@ -445,7 +461,7 @@ def paired_labels(study: Study, names) -> dict[str, str]:
 
 
 def _paired_metrics(study: Study) -> list[str]:
-    return [m for m in study.metrics if m not in CHANNEL_STATISTICS]
+    return [m for m in study.metrics if m not in RUN_STATISTICS]
 
 
 def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
@@ -459,7 +475,7 @@ def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
     if runs.empty or not metrics:
         return runs.iloc[0:0]
     keys = ["arm", *(_column(k) for k in study.keys), "seed"]
-    rows = runs[runs["mechanism"] != _CHANNEL]
+    rows = runs[runs["mechanism"] != _RUN]
     out = []
     if study.reference is not None:
         ref = rows[rows["mechanism"] == study.reference][[*keys, *metrics]]
@@ -485,18 +501,18 @@ def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
 
 def study_markdown(study: Study, ci: pd.DataFrame) -> str:
     """The study's table: one row per cell and mechanism (mechanisms by their labels), the
-    per-run channel figures in a second table; intervals as ``mean [low, high]``."""
+    per-run figures (channel, cost) in a second table; intervals as ``mean [low, high]``."""
     keys = ["arm", *study.keys]
     head = f"## {study.name}\n\n{study.description}\n\n" if study.description else f"## {study.name}\n\n"
     if ci.empty:
         return head + "(no complete runs)\n"
-    mech = [m for m in study.metrics if m not in CHANNEL_STATISTICS]
-    chan = [m for m in study.metrics if m in CHANNEL_STATISTICS]
+    mech = [m for m in study.metrics if m not in RUN_STATISTICS]
+    chan = [m for m in study.metrics if m in RUN_STATISTICS]
     paired = ci["paired"].astype(bool) if "paired" in ci else pd.Series(False, index=ci.index)
     levels = ci[~paired]
     parts = [head]
     if mech:
-        parts.append(stats_markdown(levels[levels["mechanism"] != _CHANNEL], keys, statistics=mech,
+        parts.append(stats_markdown(levels[levels["mechanism"] != _RUN], keys, statistics=mech,
                                     labels=study.labels))
     if paired.any():
         parts.append("\nPaired differences (the same runs: a mechanism minus the reference, or one arm minus the "
@@ -504,7 +520,7 @@ def study_markdown(study: Study, ci: pd.DataFrame) -> str:
         parts.append(stats_markdown(ci[paired], keys, statistics=mech,
                                     labels=paired_labels(study, ci[paired]["mechanism"])))
     if chan:
-        parts.append("\nPer run (the channel and the host's neighbourhood):\n\n")
-        parts.append(stats_markdown(levels[levels["mechanism"] == _CHANNEL], keys, statistics=chan))
+        parts.append("\nPer run (the channel, the host's neighbourhood, what the run cost):\n\n")
+        parts.append(stats_markdown(levels[levels["mechanism"] == _RUN], keys, statistics=chan))
     return "".join(parts)
 

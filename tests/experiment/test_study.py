@@ -33,7 +33,7 @@ scenario = "{(PROJECT_ROOT / 'scenarios' / 'crossroad4').as_posix()}"
 seeds = "1-2"
 duration_s = 2.0
 set = ["output.figures=false"]
-metrics = ["rmse_m", "host_rmse_m", "loss_share", "host_within_er", "connected_mean"]
+metrics = ["rmse_m", "host_rmse_m", "loss_share", "host_within_er", "connected_mean", "wall_per_sim_s", "peak_rss_mb"]
 host = "st000"
 x = "dsrc.max_range_m"
 
@@ -79,10 +79,15 @@ def test_a_study_runs_its_arms_and_writes_intervals_host_and_channel_figures(tmp
                & (runs["mechanism"] == "centralized")]["host_rmse_m"].iloc[0]
     assert got == pytest.approx(want)
     # the channel: 4 cars connected, 3 within ER (150 m) of the host on the crossroad; some loss
-    chan = runs[runs["mechanism"] == "channel"]
+    chan = runs[runs["mechanism"] == "run"]
     assert (chan["connected_mean"] == 4).all() and (chan["host_within_er"] == 3).all()
     assert ((chan["loss_share"] >= 0) & (chan["loss_share"] < 1)).all()
-    assert "| cen | 600.0 | central |" in md and "Per run (the channel" in md
+    # what each run cost: its manifest's measured wall time per simulated second, its peak memory
+    man = json.loads((out / "cen" / "max_range_m300_seed2" / "manifest.json").read_text())
+    got = chan[(chan["arm"] == "cen") & (chan["dsrc.max_range_m"] == 300.0) & (chan["seed"] == 2)].iloc[0]
+    assert got["wall_per_sim_s"] == pytest.approx(man["measured_wall_s"] / man["simulated_s"], abs=1e-4)
+    assert got["wall_per_sim_s"] > 0 and got["peak_rss_mb"] == man["peak_rss_mb"] > 100
+    assert "| cen | 600.0 | central |" in md and "Per run (the channel" in md and "wall_per_sim_s" in md
     assert (out / "study.png").stat().st_size > 0 and (out / "study_table.md").read_text() == md
     assert json.loads((out / "study.json").read_text())["name"] == "small"
     # resumed: nothing runs again
