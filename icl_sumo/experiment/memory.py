@@ -41,3 +41,59 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     mallopt.restype = ctypes.c_int
     return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+
+
+def _libc():
+    """glibc through ctypes, or None (not glibc, or not loadable)."""
+    try:
+        if not os.confstr("CS_GNU_LIBC_VERSION"):
+            return None
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def start_peak_of_run() -> bool:
+    """Make the process's peak memory from now on this run's own: return the memory that
+    earlier work in the process freed to the kernel (``malloc_trim``: :func:`keep_freed_memory`
+    keeps it), then reset the kernel's high-water mark of the resident set (Linux: ``5``
+    into ``/proc/self/clear_refs``). Two runs in one process (a sweep with ``--workers 1``,
+    a dask worker's second run) then report their own peaks. Returns whether the reset
+    took (False: :func:`peak_rss_mb` is the process's peak since it started)."""
+    libc = _libc()
+    if libc is not None:
+        try:
+            libc.malloc_trim.argtypes = (ctypes.c_size_t,)
+            libc.malloc_trim(0)
+        except AttributeError:
+            pass
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return _status_kb("VmHWM") is not None
+    except OSError:
+        return False
+
+
+def _status_kb(field: str) -> float | None:
+    """``field`` of ``/proc/self/status`` [kB], or None where there is none."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return float(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def peak_rss_mb() -> float:
+    """The peak resident memory [MB] since :func:`start_peak_of_run` (the kernel's
+    high-water mark), or since the process started where that mark is not available
+    (``ru_maxrss``)."""
+    kb = _status_kb("VmHWM")
+    if kb is None:
+        import resource
+
+        kb = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    return round(kb / 1024.0, 1)

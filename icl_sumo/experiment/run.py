@@ -30,7 +30,6 @@ import errno
 import importlib.metadata
 import os
 import platform
-import resource
 import shlex
 import signal
 import subprocess
@@ -55,7 +54,7 @@ from ..gnss.receiver import ReceiverBank
 from ..gnss.simulator import GnssSimulator, raw_fixes
 from ..gnss.time import utc_to_gps_s
 from .interrupts import HeldSignals, Terminated, signal_name
-from .memory import keep_freed_memory
+from .memory import keep_freed_memory, peak_rss_mb, start_peak_of_run
 from ..network.build import ensure_network, sumo_binary
 from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
@@ -383,6 +382,7 @@ def run_scenario(
     leaves the manifest ``failed`` with its one-line error and raises it as IclError.
     ``log`` gets the summary lines, ``cache_log`` the cache notes (default: stderr)."""
     target = check_out_dir(out_dir, scenario)
+    own_peak = start_peak_of_run()  # the manifest's peak memory: this run's, not earlier runs' in this process
     keep_freed_memory()  # the filters' large arrays: keep freed memory for the next update (memory.py)
     inputs = prepare(scenario, log=cache_log)
     loop_inputs = warm_up(scenario, inputs, progress=progress, log=cache_log)
@@ -418,7 +418,7 @@ def run_scenario(
         raise
     wall0 = time.perf_counter()
     outcome: BaseException | None = None
-    stats = LoopStats()  # kept current by the loop: an interrupted run reports how far it got
+    stats = LoopStats(own_peak=own_peak)  # kept current by the loop: an interrupted run reports how far it got
     try:
         _loop(scenario, loop_inputs, out, progress, stats)
     except BaseException as exc:  # noqa: BLE001 - every ending is recorded in the manifest below
@@ -559,6 +559,7 @@ class LoopStats:
     simulated_s: float = 0.0
     teleports: int = 0
     measured_wall_s: float = 0.0
+    own_peak: bool = False  # peak_rss_mb is this run's (the process's high-water mark was reset at its start)
     n_sats: int = 0  # most satellites seen in one epoch
     dsrc: dict = dataclasses.field(default_factory=dict)
     filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
@@ -578,8 +579,10 @@ class LoopStats:
             "measured_wall_s": round(wall, 3),
             "sim_s_per_wall_s": round(self.simulated_s / wall, 3) if wall > 0 else None,
             "time_share": self.clock.shares(wall),
-            # the process's peak resident memory so far (the warm-up, when it ran here, included)
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+            # the peak resident memory of this run (the warm-up, when it ran here, included); where
+            # the kernel's mark cannot be reset, the process's since it started
+            "peak_rss_mb": peak_rss_mb(),
+            "peak_rss_scope": "run" if self.own_peak else "process",
             "wall_timeline_s": self.timeline,
             **({"dsrc": self.dsrc} if self.dsrc else {}),
             **({"filters": self.filters} if self.filters else {}),

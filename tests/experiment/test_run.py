@@ -115,6 +115,20 @@ def test_interrupted_run_is_flagged_and_readable(tmp_path, isolated_cache):
     assert (out / "summary.csv").exists()
 
 
+def test_a_runs_peak_memory_is_its_own_not_what_the_process_held_before(tmp_path, isolated_cache):
+    """Two runs in one process (a sweep with --workers 1): the second run's peak_rss_mb
+    does not carry the 800 MB that the process touched and freed between them."""
+    import numpy as np
+
+    first = json.loads((_run(tmp_path, "a") / "manifest.json").read_text())
+    big = np.ones(100_000_000)  # 800 MB, touched
+    assert big.sum() == 1e8
+    del big
+    second = json.loads((_run(tmp_path, "b") / "manifest.json").read_text())
+    assert second["peak_rss_scope"] == "run"
+    assert 50 < second["peak_rss_mb"] < first["peak_rss_mb"] + 400
+
+
 def test_manifest_commands_replay_the_traffic_with_the_sumo_binary(tmp_path, isolated_cache):
     import gzip
     import shlex
