@@ -422,6 +422,9 @@ CASES = [
     Case("integer of 5000 digits (--set)", RUN + ["--set", "estimation.n_particles=" + "9" * 5000], 2,
          r"^error: estimation\.n_particles = <an integer of 5000 digits> is out of range: expected an integer in "
          r"\[2, 100000\]$", "absent"),
+    Case("one particle for icl", RUN + ["--set", "icl.n_particles=1"], 2,
+         r"^error: icl\.n_particles = 1: a particle filter needs at least 2 particles; fix: set 2 or more, or 0 for "
+         r"estimation\.n_particles$", "absent"),
     Case("integer of 5000 digits (scenario.toml)", ["run", "{tmp}/sc", "--out", "{out}"], 2,
          r"^error: seed = <an integer of 5000 digits> is out of range: expected an integer in \[0, 9223372036854775807\]$",
          "absent", setup=_write("sc/scenario.toml", b"seed = " + b"9" * 5000 + b"\n")),

@@ -220,6 +220,12 @@ class EstimationConfig:
                                   f"mechanism once")
 
 
+def _check_own_particles(section: str, n: int) -> None:
+    if n == 1:
+        raise ConfigError(f"{section}.n_particles = 1: a particle filter needs at least 2 particles; fix: set 2 or "
+                          f"more, or 0 for estimation.n_particles")
+
+
 @dataclass(frozen=True)
 class CentralizedConfig:
     """The ``centralized`` mechanism (``[centralized]``).
@@ -233,6 +239,12 @@ class CentralizedConfig:
     """
 
     scope: str = param("all", choices=CENTRALIZED_SCOPES, doc="all: one filter over every vehicle; components: one per component")
+    n_particles: int = param(
+        0, lo=0, hi=100_000, doc="particles per centralized filter (0: estimation.n_particles)"
+    )
+
+    def __post_init__(self) -> None:
+        _check_own_particles("centralized", self.n_particles)
 
 
 @dataclass(frozen=True)
@@ -240,6 +252,14 @@ class IclConfig:
     """Interpenetrating Cooperative Localization (``[icl]``): fusion of neighbours' particles."""
 
     rule: str = param("varmin", choices=ICL_RULES, doc="fusion weight rule of the plain 'icl' mechanism")
+    # ICL's filters draw on their neighbours' particles at every update, so each holds a
+    # share of its neighbourhood's cloud; with 50 particles instead of 200 its RMSE moved by
+    # +0.04 m at 10 % and at 100 % penetration (rush hour, seeds 1-3; docs/results.md,
+    # "What speed costs in accuracy") while decentralized lost +0.16-0.23 m: a cheaper icl
+    # for studies at high penetration. The default keeps the paper's one count for all.
+    n_particles: int = param(
+        0, lo=0, hi=100_000, doc="particles per icl filter, also in its packets (0: estimation.n_particles)"
+    )
     alpha: float = param(0.5, lo=0.0, hi=1.0, doc="constant rule: the weight a vehicle keeps for its own particles")
     varmin_tie_m2: float = param(
         0.01, lo=0.0, hi=100.0, doc="varmin: pull toward the max-degree weights that keeps the solution unique [m^2]"
@@ -256,6 +276,19 @@ class IclConfig:
         "local", choices=("local", "network"),
         doc="varmin: each vehicle solves its own row (local) or one QP sees every vehicle (network; small studies)",
     )
+
+
+    def __post_init__(self) -> None:
+        _check_own_particles("icl", self.n_particles)
+
+def particles_of(name: str, estimation: EstimationConfig, centralized: CentralizedConfig, icl: IclConfig) -> int:
+    """The particle count of mechanism ``name``'s filters: ``centralized.n_particles`` for
+    the centralized ones, ``icl.n_particles`` for the icl ones, when set (> 0), else
+    ``estimation.n_particles`` (also decentralized's; raw has none: 0)."""
+    if name == "raw":
+        return 0
+    own = centralized.n_particles if name.startswith("centralized") else icl.n_particles if name.startswith("icl") else 0
+    return int(own) if own > 0 else int(estimation.n_particles)
 
 
 def resolved_mechanism(name: str, centralized: CentralizedConfig, icl: IclConfig) -> str:

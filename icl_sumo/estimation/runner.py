@@ -15,6 +15,7 @@ results unchanged to the bit).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
@@ -23,7 +24,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..keyed_random import hash64_of_ids
 from .centralized import CentralizedMechanism
-from .config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
+from .config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms, particles_of
 from .decentralized import DecentralizedMechanism
 from .filters import ExactFilters, FastFilters
 from .icl import IclMechanism
@@ -56,18 +57,23 @@ class BuildContext:
     centralized: CentralizedConfig
     icl: IclConfig
 
-    def filter_set(self, rng: np.random.Generator):
-        """The configured filter kind (fast bank or exact filters) with generator ``rng``."""
-        if self.config.filter_kind == "exact":
-            return ExactFilters(self.config, self.lane_map, self.frame, rng, self.receiver, self.motion)
-        if self.config.filter_kind == "fast":
-            return FastFilters(self.config, self.lane_map, rng)
+    def filter_set(self, rng: np.random.Generator, n_particles: int | None = None):
+        """The configured filter kind (fast bank or exact filters) with generator ``rng``
+        and ``n_particles`` particles per filter (None: ``estimation.n_particles``)."""
+        config = self.config
+        if n_particles is not None and n_particles != config.n_particles:
+            config = dataclasses.replace(config, n_particles=int(n_particles))
+        if config.filter_kind == "exact":
+            return ExactFilters(config, self.lane_map, self.frame, rng, self.receiver, self.motion)
+        if config.filter_kind == "fast":
+            return FastFilters(config, self.lane_map, rng)
         raise ConfigError(f"estimation.filter_kind = {self.config.filter_kind!r} is not allowed: expected 'fast' or 'exact'")
 
 
 def _centralized(scope: str | None, name: str):
     def build(b: BuildContext, rng: np.random.Generator):
-        return CentralizedMechanism(b.filter_set(rng), scope or b.centralized.scope, name)
+        n = particles_of(name, b.config, b.centralized, b.icl)
+        return CentralizedMechanism(b.filter_set(rng, n), scope or b.centralized.scope, name)
 
     return build
 
@@ -75,7 +81,8 @@ def _centralized(scope: str | None, name: str):
 def _icl(rule: str | None, name: str):
     def build(b: BuildContext, rng: np.random.Generator):
         bank_rng, rule_rng = rng.spawn(2)
-        return IclMechanism(b.filter_set(bank_rng), rule or b.icl.rule, b.icl, b.config.n_particles, rule_rng, name)
+        n = particles_of(name, b.config, b.centralized, b.icl)
+        return IclMechanism(b.filter_set(bank_rng, n), rule or b.icl.rule, b.icl, n, rule_rng, name)
 
     return build
 

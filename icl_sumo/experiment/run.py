@@ -46,6 +46,7 @@ import tomli_w
 from ..comms.channel import DsrcChannel, Links
 from ..comms.packet import packet_bytes
 from ..errors import ConfigError, DataError, IclError
+from ..estimation.config import particles_of
 from ..estimation.inputs import EstimatorInput
 from ..estimation.runner import MechanismRunner
 from ..gnss.ephemeris import Ephemeris
@@ -667,7 +668,6 @@ def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats:
     st = channel.stats
     update_hz = scenario.gnss.epoch_rate_hz / scenario.estimation.update_every
     per_update = st.delivered.sum() / st.sender_updates if st.sender_updates else 0.0
-    p = scenario.estimation.n_particles
     exact = scenario.estimation.filter_kind == "exact"
     sizes = {}
     for mech in scenario.estimation.mechanisms:
@@ -677,6 +677,7 @@ def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats:
         rule = mech.split(":", 1)[1] if ":" in mech else scenario.icl.rule
         consensus = (icl and rule == "varmin" and scenario.icl.varmin_target == "consensus"
                      and scenario.icl.varmin_form == "local")  # only then does z travel in the packets
+        p = particles_of(mech, scenario.estimation, scenario.centralized, scenario.icl)
         sizes[mech] = packet_bytes(n_sats, p, pseudo_ranges=exact, particles=icl, consensus=consensus)["total"]
     return {
         "loss": scenario.dsrc.loss,

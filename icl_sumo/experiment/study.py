@@ -372,6 +372,12 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
                                  f"differences", zero_line=True)
             plot_study(ci[~paired_rows], study.x, list(study.metrics), out / "study.png", labels=study.labels,
                        title=f"{study.name}: mean over seeds, bars = 95 % t-interval over seeds")
+            if "wall_per_sim_s" in study.metrics and "rmse_m" in study.metrics:
+                from ..report.plots import plot_cost_tradeoff
+
+                plot_cost_tradeoff(ci[~paired_rows], keys, out / "study_cost.png", labels=study.labels,
+                                   title=f"{study.name}: RMSE against the run's cost, mean over seeds, bars = 95 % "
+                                         f"t-interval over seeds")
     except OSError as exc:
         raise write_error(out, exc) from exc
     if failed:

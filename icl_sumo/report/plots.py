@@ -500,3 +500,62 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.06 / nrow) if title else None)
     return _save(plt, fig, png)
+
+
+def plot_cost_tradeoff(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m", labels=None,
+                       title: str = "") -> Path:
+    """A study's accuracy against its cost: per cell (arm and settings) and mechanism, the
+    mean ``statistic`` over seeds (y, 95 % t-interval as bars) against the cell's mean wall
+    seconds per simulated second (x, log scale; mechanism ``run``'s ``wall_per_sim_s``);
+    the filter mechanisms only (raw does not depend on their settings).
+    One panel per penetration rate when the study varies it (else one panel); each point
+    is labelled with its cell's other settings (the key's last part and value), so that a
+    setting's price in accuracy and its gain in speed read off together. ``ci``: tidy
+    intervals (:func:`icl_sumo.experiment.sweep.seed_intervals`); ``keys``: the cells'
+    columns (``arm`` and the grid settings)."""
+    plt = _pyplot()
+    labels = labels or {}
+    keys = [k for k in keys if k in ci.columns]
+    cost = ci[(ci["mechanism"] == "run") & (ci["statistic"] == "wall_per_sim_s")]
+    # raw is the same whatever the filters' settings: left out, it would only set the scale
+    acc = ci[~ci["mechanism"].isin(["run", "raw"]) & (ci["statistic"] == statistic)]
+    d = acc.merge(cost[[*keys, "mean"]].rename(columns={"mean": "_cost"}), on=keys, how="inner")
+    panel_col = "penetration" if "penetration" in d and d["penetration"].nunique() > 1 else None
+    panels = sorted(d[panel_col].dropna().unique()) if panel_col else [None]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 4.4), dpi=110, squeeze=False)
+    colours = {m: f"C{k % 10}" for k, m in enumerate(dict.fromkeys(d["mechanism"]))}
+    others = [k for k in keys if k not in ("arm", panel_col)]
+
+    def cell_label(row) -> str:
+        parts = [f"{k.rsplit('.', 1)[-1]} {row[k]:g}" if isinstance(row[k], (int, float)) else f"{k.rsplit('.', 1)[-1]} {row[k]}"
+                 for k in others if pd.notna(row[k])]
+        return ", ".join(parts) or str(row["arm"])
+
+    from matplotlib.ticker import ScalarFormatter
+
+    for ax, pv in zip(axes[0], panels):
+        dd = d if panel_col is None else d[d[panel_col] == pv]
+        for mech, g in dd.groupby("mechanism", sort=False):
+            g = g.sort_values("_cost")
+            err = np.vstack([g["mean"] - g["ci_low"], g["ci_high"] - g["mean"]])
+            ax.errorbar(g["_cost"], g["mean"], yerr=np.where(np.isfinite(err), err, 0.0), fmt="o", ms=4,
+                        capsize=2, elinewidth=0.6, color=colours[mech], label=labels.get(mech, mech))
+        hi = np.r_[dd["ci_high"].to_numpy(float), dd["mean"].to_numpy(float)]  # one seed: no interval
+        top = float(np.nanmax(hi)) if np.isfinite(hi).any() and np.nanmax(hi) > 0 else 1.0
+        for _, r in dd.drop_duplicates(keys).iterrows():  # each cell's settings, upright above its cost
+            ax.annotate(cell_label(r), (r["_cost"], top), xytext=(0, 4), textcoords="offset points", rotation=90,
+                        fontsize=6.5, color="0.3", ha="center", va="bottom")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(ScalarFormatter())
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+        ax.set_xlabel("wall seconds per simulated second (log)")
+        ax.set_ylabel(_axis_label(statistic))
+        ax.set_ylim(0, top * 1.45)
+        ax.set_title(f"penetration {pv:g}" if panel_col else statistic, fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.94) if title else None)
+    return _save(plt, fig, png)

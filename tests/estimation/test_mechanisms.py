@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from icl_sumo.errors import ConfigError, IclError
+from icl_sumo.estimation.config import CentralizedConfig, IclConfig
 from icl_sumo.estimation.groups import assign_component_keys, component_pairs, host_pairs, link_components
 from icl_sumo.estimation.runner import REGISTRY, MechanismRunner
 from synthetic import estimation_config, estimator_input, links_among, lossless, make_scenario, receiver_fixes, road_lanes
@@ -211,3 +212,33 @@ def test_runner_exact_kind_matches_fast_accuracy(grid_lane_map, town):
         # same size, not the same value: the exact filter also weighs every EKF innovation
         # (the information the fast filter's optional residual likelihood adds; off by default)
         assert abs(errs["exact"][m] - errs["fast"][m]) < 0.75
+
+
+def test_icl_and_centralized_particle_counts_of_their_own(grid_lane_map, town):
+    """icl.n_particles / centralized.n_particles size those mechanisms' filters alone: the
+    other mechanisms keep estimation.n_particles and their bits; 0 is estimation's count."""
+    sc, fixes = town
+    mech = ("raw", "centralized", "decentralized", "icl")
+    cfg = estimation_config(n_particles=40, mechanisms=mech)
+    base_run, base = _run(grid_lane_map, sc, fixes, cfg, seed=2, n=30)
+    own = MechanismRunner(cfg, grid_lane_map, np.random.default_rng(2), frame=sc.frame,
+                          centralized=CentralizedConfig(n_particles=60), icl=IclConfig(n_particles=20))
+    same = MechanismRunner(cfg, grid_lane_map, np.random.default_rng(2), frame=sc.frame,
+                           centralized=CentralizedConfig(n_particles=0), icl=IclConfig(n_particles=40))
+    channel = _channel()
+    for k, f in enumerate(fixes[:30]):
+        keep = np.arange(len(sc.ids))
+        a = own.step(estimator_input(sc, f, k, channel, keep, update=own.will_update()))
+        b = same.step(estimator_input(sc, f, k, channel, keep, update=same.will_update()))
+        ref = base[k][1]
+        for m in mech:  # icl.n_particles equal to estimation's, centralized's 0: the same filters to the bit
+            assert np.array_equal(b.by_mechanism[m].x_m, ref.by_mechanism[m].x_m)
+        assert np.array_equal(a.by_mechanism["decentralized"].x_m, ref.by_mechanism["decentralized"].x_m)
+    assert own.mechanisms["icl"].filters.bank.bias_m.shape[1] == 20
+    assert own.mechanisms["icl"].n_particles == 20
+    assert own.mechanisms["centralized"].filters.bank.bias_m.shape[1] == 60
+    assert own.mechanisms["decentralized"].filters.bank.bias_m.shape[1] == 40
+    assert not np.array_equal(a.by_mechanism["icl"].x_m, ref.by_mechanism["icl"].x_m)
+    assert np.all(np.isfinite(a.by_mechanism["icl"].x_m)) and np.all(a.by_mechanism["icl"].ess <= 20)
+    with pytest.raises(ConfigError, match=r"icl.n_particles = 1: a particle filter needs at least 2"):
+        IclConfig(n_particles=1)

@@ -89,6 +89,7 @@ def test_a_study_runs_its_arms_and_writes_intervals_host_and_channel_figures(tmp
     assert got["wall_per_sim_s"] > 0 and got["peak_rss_mb"] == man["peak_rss_mb"] > 100
     assert "| cen | 600.0 | central |" in md and "Per run (the channel" in md and "wall_per_sim_s" in md
     assert (out / "study.png").stat().st_size > 0 and (out / "study_table.md").read_text() == md
+    assert (out / "study_cost.png").stat().st_size > 10_000  # RMSE against wall_per_sim_s, per cell
     assert json.loads((out / "study.json").read_text())["name"] == "small"
     # resumed: nothing runs again
     kept = (out / "cen" / "max_range_m300_seed1" / "vehicles.csv").stat().st_mtime_ns
