@@ -6,7 +6,9 @@ the simulated and measured wall time (``measured_wall_s`` of the manifest: the m
 period, without start-up and figures), the ratio to the SUMO-alone case of the same
 scenario (penetration 0: SUMO, the stepping loop and nothing else), the stage shares
 (estimators / GNSS / SUMO, from the manifest's ``time_share``) and the process's peak
-memory (``ru_maxrss`` of that child alone, from ``os.wait4``).
+memory (``ru_maxrss`` of that child alone, from ``os.wait4``; since 9d8be89 a run resets the
+kernel's high-water mark at its start, so this is the peak from the run's start on, warm-up
+included: the imports before it never come near the filters' peak).
 
 Usage::
 

@@ -256,7 +256,8 @@ class IclConfig:
     # share of its neighbourhood's cloud; with 50 particles instead of 200 its RMSE moved by
     # +0.04 m at 10 % and at 100 % penetration (rush hour, seeds 1-3; docs/results.md,
     # "What speed costs in accuracy") while decentralized lost +0.16-0.23 m: a cheaper icl
-    # for studies at high penetration. The default keeps the paper's one count for all.
+    # for studies at high penetration. Among a handful of standing cars it is not free
+    # (crossroad4, seeds 1-5: +0.24 m). The default keeps the paper's one count for all.
     n_particles: int = param(
         0, lo=0, hi=100_000, doc="particles per icl filter, also in its packets (0: estimation.n_particles)"
     )
@@ -277,9 +278,9 @@ class IclConfig:
         doc="varmin: each vehicle solves its own row (local) or one QP sees every vehicle (network; small studies)",
     )
 
-
     def __post_init__(self) -> None:
         _check_own_particles("icl", self.n_particles)
+
 
 def particles_of(name: str, estimation: EstimationConfig, centralized: CentralizedConfig, icl: IclConfig) -> int:
     """The particle count of mechanism ``name``'s filters: ``centralized.n_particles`` for
@@ -287,7 +288,8 @@ def particles_of(name: str, estimation: EstimationConfig, centralized: Centraliz
     ``estimation.n_particles`` (also decentralized's; raw has none: 0)."""
     if name == "raw":
         return 0
-    own = centralized.n_particles if name.startswith("centralized") else icl.n_particles if name.startswith("icl") else 0
+    own = (centralized.n_particles if name.startswith("centralized")
+           else icl.n_particles if name.startswith("icl") else 0)
     return int(own) if own > 0 else int(estimation.n_particles)
 
 

@@ -24,7 +24,13 @@ import numpy as np
 from ..errors import ConfigError
 from ..keyed_random import hash64_of_ids
 from .centralized import CentralizedMechanism
-from .config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms, particles_of
+from .config import (
+    CentralizedConfig,
+    EstimationConfig,
+    IclConfig,
+    check_distinct_mechanisms,
+    particles_of,
+)
 from .decentralized import DecentralizedMechanism
 from .filters import ExactFilters, FastFilters
 from .icl import IclMechanism

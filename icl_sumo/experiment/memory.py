@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import threading
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -53,13 +54,54 @@ def _libc():
         return None
 
 
-def start_peak_of_run() -> bool:
-    """Make the process's peak memory from now on this run's own: return the memory that
-    earlier work in the process freed to the kernel (``malloc_trim``: :func:`keep_freed_memory`
-    keeps it), then reset the kernel's high-water mark of the resident set (Linux: ``5``
-    into ``/proc/self/clear_refs``). Two runs in one process (a sweep with ``--workers 1``,
-    a dask worker's second run) then report their own peaks. Returns whether the reset
-    took (False: :func:`peak_rss_mb` is the process's peak since it started)."""
+#: The runs under way in this process. Process-wide on purpose: the resident memory and
+#: its high-water mark are the process's, shared by every run in it (dask workers with
+#: several threads run several at once), so one run may only reset the mark alone.
+_ACTIVE: set = set()
+_LOCK = threading.Lock()
+
+
+class RunPeak:
+    """The peak memory of one run, as a context around it.
+
+    On entry, alone in the process: the memory that earlier work freed but
+    :func:`keep_freed_memory` kept is returned to the kernel (``malloc_trim``) and the
+    kernel's high-water mark of the resident set is reset (Linux: ``5`` into
+    ``/proc/self/clear_refs``), so :func:`peak_rss_mb` is from then on this run's peak
+    (plus what the process holds anyway: modules, compiled kernels, caches). Two runs in
+    one process one after the other (a sweep with ``--workers 1``, a dask worker's second
+    run) then report their own peaks. :attr:`scope` is ``"process"`` instead when the mark
+    could not be reset, or when another run was under way in the process at any time of
+    this one (its peak then includes the other's)."""
+
+    def __init__(self) -> None:
+        self.reset = False
+        self.shared = False
+
+    def __enter__(self) -> "RunPeak":
+        with _LOCK:
+            if _ACTIVE:
+                self.shared = True
+                for other in _ACTIVE:
+                    other.shared = True
+            else:
+                self.reset = _reset_peak()
+            _ACTIVE.add(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        with _LOCK:
+            _ACTIVE.discard(self)
+
+    @property
+    def scope(self) -> str:
+        """``"run"``: :func:`peak_rss_mb` is this run's; ``"process"``: the process's."""
+        return "run" if self.reset and not self.shared else "process"
+
+
+def _reset_peak() -> bool:
+    """Return kept freed memory to the kernel, then reset the high-water mark; whether the
+    reset took."""
     libc = _libc()
     if libc is not None:
         try:
@@ -88,7 +130,7 @@ def _status_kb(field: str) -> float | None:
 
 
 def peak_rss_mb() -> float:
-    """The peak resident memory [MB] since :func:`start_peak_of_run` (the kernel's
+    """The peak resident memory [MB] since the last reset (:class:`RunPeak`; the kernel's
     high-water mark), or since the process started where that mark is not available
     (``ru_maxrss``)."""
     kb = _status_kb("VmHWM")

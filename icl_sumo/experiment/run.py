@@ -55,7 +55,7 @@ from ..gnss.receiver import ReceiverBank
 from ..gnss.simulator import GnssSimulator, raw_fixes
 from ..gnss.time import utc_to_gps_s
 from .interrupts import HeldSignals, Terminated, signal_name
-from .memory import keep_freed_memory, peak_rss_mb, start_peak_of_run
+from .memory import RunPeak, keep_freed_memory, peak_rss_mb
 from ..network.build import ensure_network, sumo_binary
 from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
@@ -382,8 +382,12 @@ def run_scenario(
     leaves a flagged, readable result; a failure after the folder exists (a full disk)
     leaves the manifest ``failed`` with its one-line error and raises it as IclError.
     ``log`` gets the summary lines, ``cache_log`` the cache notes (default: stderr)."""
+    with RunPeak() as peak:  # the manifest's peak memory: this run's, not earlier runs' in this process
+        return _run_scenario(scenario, out_dir, progress, log, cache_log, peak)
+
+
+def _run_scenario(scenario: Scenario, out_dir: Path | None, progress: bool, log, cache_log, peak: RunPeak) -> Path:
     target = check_out_dir(out_dir, scenario)
-    own_peak = start_peak_of_run()  # the manifest's peak memory: this run's, not earlier runs' in this process
     keep_freed_memory()  # the filters' large arrays: keep freed memory for the next update (memory.py)
     inputs = prepare(scenario, log=cache_log)
     loop_inputs = warm_up(scenario, inputs, progress=progress, log=cache_log)
@@ -419,7 +423,7 @@ def run_scenario(
         raise
     wall0 = time.perf_counter()
     outcome: BaseException | None = None
-    stats = LoopStats(own_peak=own_peak)  # kept current by the loop: an interrupted run reports how far it got
+    stats = LoopStats(peak=peak)  # kept current by the loop: an interrupted run reports how far it got
     try:
         _loop(scenario, loop_inputs, out, progress, stats)
     except BaseException as exc:  # noqa: BLE001 - every ending is recorded in the manifest below
@@ -560,7 +564,7 @@ class LoopStats:
     simulated_s: float = 0.0
     teleports: int = 0
     measured_wall_s: float = 0.0
-    own_peak: bool = False  # peak_rss_mb is this run's (the process's high-water mark was reset at its start)
+    peak: RunPeak | None = None  # the run's peak memory (None: the process's since it started)
     n_sats: int = 0  # most satellites seen in one epoch
     dsrc: dict = dataclasses.field(default_factory=dict)
     filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
@@ -583,7 +587,7 @@ class LoopStats:
             # the peak resident memory of this run (the warm-up, when it ran here, included); where
             # the kernel's mark cannot be reset, the process's since it started
             "peak_rss_mb": peak_rss_mb(),
-            "peak_rss_scope": "run" if self.own_peak else "process",
+            "peak_rss_scope": self.peak.scope if self.peak is not None else "process",
             "wall_timeline_s": self.timeline,
             **({"dsrc": self.dsrc} if self.dsrc else {}),
             **({"filters": self.filters} if self.filters else {}),

@@ -17,7 +17,9 @@ one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every
   differences over seeds, which cancel what a seed shares, such as the size of its common
   errors);
 - ``study.png``: each statistic against the study's x setting, with the intervals as bars;
-  ``study_paired.png`` the paired differences, around zero;
+  ``study_paired.png`` the paired differences, around zero; with ``wall_per_sim_s`` and
+  ``rmse_m`` among the metrics ``study_cost.png``, each cell's RMSE against its cost
+  (:func:`icl_sumo.report.plots.plot_cost_tradeoff`);
 - ``study.json``: what was run (the study file's text, its arms, seeds, overrides).
 
 The file::
@@ -403,14 +405,16 @@ def run_statistics(run_dir: Path, host: str | None, metrics: Sequence[str] = RUN
     (true positions, per epoch); what the run cost: wall seconds per simulated second of
     the measured period (``measured_wall_s / simulated_s`` of the manifest: without the
     start-up and the figures; it counts whatever else shared the machine, so a study that
-    weighs it runs one worker at a time) and the process's peak memory [MB]."""
+    weighs it runs one worker at a time) and the run's peak memory [MB] (NaN where the
+    manifest's is not the run's own, ``peak_rss_scope``)."""
     manifest = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
     row: dict = {}
     if "wall_per_sim_s" in metrics:
         wall, sim = manifest.get("measured_wall_s"), manifest.get("simulated_s")
         row["wall_per_sim_s"] = round(wall / sim, 4) if wall is not None and sim else np.nan
-    if "peak_rss_mb" in metrics:
-        row["peak_rss_mb"] = manifest.get("peak_rss_mb", np.nan)
+    if "peak_rss_mb" in metrics:  # only a run's own peak (older manifests: the process's since it started)
+        own = manifest.get("peak_rss_scope") == "run"
+        row["peak_rss_mb"] = manifest.get("peak_rss_mb", np.nan) if own else np.nan
     if not set(metrics) & set(CHANNEL_STATISTICS):
         return row
     d = manifest.get("dsrc", {})

@@ -502,6 +502,22 @@ def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=No
     return _save(plt, fig, png)
 
 
+def cost_points(ci: pd.DataFrame, keys, statistic: str = "rmse_m") -> pd.DataFrame:
+    """One row per cell and filter mechanism: ``ci``'s rows of ``statistic`` with the cell's
+    mean ``wall_per_sim_s`` (mechanism ``run``) as column ``_cost``. ``keys``: the cells'
+    settings (``arm``, grid keys; ``traffic.penetration`` is column ``penetration``); a
+    key ``ci`` lacks is an error, not a coarser join."""
+    keys = [setting_column(k) for k in keys]
+    missing = [k for k in keys if k not in ci.columns]
+    if missing:
+        raise KeyError(f"cost_points: the intervals have no column {missing[0]!r} (columns: {list(ci.columns)})")
+    cost = ci[(ci["mechanism"] == "run") & (ci["statistic"] == "wall_per_sim_s")]
+    # raw is the same whatever the filters' settings: left out, it would only set the scale
+    acc = ci[~ci["mechanism"].isin(["run", "raw"]) & (ci["statistic"] == statistic)]
+    # NaN settings (an arm without that grid key) must meet their own: merge treats NaN keys as equal
+    return acc.merge(cost[[*keys, "mean"]].rename(columns={"mean": "_cost"}), on=keys, how="inner")
+
+
 def plot_cost_tradeoff(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m", labels=None,
                        title: str = "") -> Path:
     """A study's accuracy against its cost: per cell (arm and settings) and mechanism, the
@@ -515,26 +531,27 @@ def plot_cost_tradeoff(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse
     columns (``arm`` and the grid settings)."""
     plt = _pyplot()
     labels = labels or {}
-    keys = [k for k in keys if k in ci.columns]
-    cost = ci[(ci["mechanism"] == "run") & (ci["statistic"] == "wall_per_sim_s")]
-    # raw is the same whatever the filters' settings: left out, it would only set the scale
-    acc = ci[~ci["mechanism"].isin(["run", "raw"]) & (ci["statistic"] == statistic)]
-    d = acc.merge(cost[[*keys, "mean"]].rename(columns={"mean": "_cost"}), on=keys, how="inner")
+    keys = [setting_column(k) for k in keys]
+    d = cost_points(ci, keys, statistic)
     panel_col = "penetration" if "penetration" in d and d["penetration"].nunique() > 1 else None
     panels = sorted(d[panel_col].dropna().unique()) if panel_col else [None]
+    if panel_col and d[panel_col].isna().any():  # an arm that does not vary penetration: a panel of its own
+        panels.append(np.nan)
     fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 4.4), dpi=110, squeeze=False)
     colours = {m: f"C{k % 10}" for k, m in enumerate(dict.fromkeys(d["mechanism"]))}
     others = [k for k in keys if k not in ("arm", panel_col)]
 
     def cell_label(row) -> str:
-        parts = [f"{k.rsplit('.', 1)[-1]} {row[k]:g}" if isinstance(row[k], (int, float)) else f"{k.rsplit('.', 1)[-1]} {row[k]}"
+        parts = [f"{k.rsplit('.', 1)[-1]} {row[k]:g}"
+                 if isinstance(row[k], (int, float)) and not isinstance(row[k], bool)
+                 else f"{k.rsplit('.', 1)[-1]} {row[k]}"
                  for k in others if pd.notna(row[k])]
         return ", ".join(parts) or str(row["arm"])
 
     from matplotlib.ticker import ScalarFormatter
 
     for ax, pv in zip(axes[0], panels):
-        dd = d if panel_col is None else d[d[panel_col] == pv]
+        dd = d if panel_col is None else d[d[panel_col].isna()] if pd.isna(pv) else d[d[panel_col] == pv]
         for mech, g in dd.groupby("mechanism", sort=False):
             g = g.sort_values("_cost")
             err = np.vstack([g["mean"] - g["ci_low"], g["ci_high"] - g["mean"]])
@@ -547,14 +564,13 @@ def plot_cost_tradeoff(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse
                         fontsize=6.5, color="0.3", ha="center", va="bottom")
         ax.set_xscale("log")
         ax.xaxis.set_major_formatter(ScalarFormatter())
-        ax.xaxis.set_minor_formatter(ScalarFormatter())
-        ax.tick_params(axis="x", which="minor", labelsize=7)
         ax.set_xlabel("wall seconds per simulated second (log)")
         ax.set_ylabel(_axis_label(statistic))
         ax.set_ylim(0, top * 1.45)
-        ax.set_title(f"penetration {pv:g}" if panel_col else statistic, fontsize=9)
+        ax.set_title(statistic if not panel_col else "penetration: the scenario's" if pd.isna(pv)
+                     else f"penetration {pv:g}", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="best")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.94) if title else None)

@@ -229,3 +229,32 @@ def test_paired_differences_cancel_what_the_seeds_share(tmp_path):
         load_study(_write(tmp_path, text.replace('compare_arms = ["cen", "other"]', 'compare_arms = ["cen", "x"]')))
     with pytest.raises(ConfigError, match="the two arms need the same grid"):
         load_study(_write(tmp_path, text.replace('[300.0, 600.0] }', '[300.0] }', 1)))
+
+
+def test_cost_points_join_each_cell_to_its_own_cost(tmp_path):
+    """study_cost.png's points: a cell's RMSE beside the wall time of that cell (the same
+    penetration and settings), not of every cell with its other settings; raw left out; a
+    manifest whose peak is the process's gives no peak_rss_mb."""
+    from icl_sumo.experiment.study import run_statistics
+    from icl_sumo.report.plots import cost_points
+
+    rows = []
+    for pen, cost in ((0.1, 0.6), (1.0, 7.0)):
+        for p, f in ((50, 0.5), (200, 1.0)):
+            rows.append({"arm": "a", "penetration": pen, "estimation.n_particles": p, "mechanism": "run",
+                         "statistic": "wall_per_sim_s", "mean": cost * f})
+            for m, e in (("raw", 2.5), ("icl", 0.8 + (p == 50) * 0.1)):
+                rows.append({"arm": "a", "penetration": pen, "estimation.n_particles": p, "mechanism": m,
+                             "statistic": "rmse_m", "mean": e})
+    d = cost_points(pd.DataFrame(rows), ["arm", "traffic.penetration", "estimation.n_particles"])
+    assert len(d) == 4 and set(d["mechanism"]) == {"icl"}
+    got = d.set_index(["penetration", "estimation.n_particles"])["_cost"]
+    assert got[(1.0, 50)] == pytest.approx(3.5) and got[(0.1, 200)] == pytest.approx(0.6)
+    with pytest.raises(KeyError, match="no column 'dsrc.max_neighbours'"):
+        cost_points(pd.DataFrame(rows), ["arm", "dsrc.max_neighbours"])
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "manifest.json").write_text(json.dumps({"measured_wall_s": 12.0, "simulated_s": 6.0,
+                                                   "peak_rss_mb": 900.0, "peak_rss_scope": "process"}))
+    assert run_statistics(run, None, ["wall_per_sim_s"]) == {"wall_per_sim_s": 2.0}
+    assert np.isnan(run_statistics(run, None, ["peak_rss_mb"])["peak_rss_mb"])
