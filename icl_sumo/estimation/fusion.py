@@ -22,8 +22,10 @@ Rules (:data:`RULES`):
   domain (its own bias-to-position map ``G_i`` applied to the common errors, the part map
   matching sees): ``min ||sum_j a_ij G_i c_j - G_i z_i||^2 + tie * ||a_i - a_md||^2`` with
   ``a_md`` the max-degree row; the small pull ``tie`` keeps the solution unique. Solved
-  as a non-negative least-squares problem with the row sum as a heavily weighted extra
-  row (``scipy.optimize.nnls``), then renormalised.
+  for every vehicle at once in closed form with the row sum as the only constraint; the
+  rows where a weight would come out negative (its bound active) as a non-negative
+  least-squares problem with the row sum as a heavily weighted extra row
+  (``scipy.optimize.nnls``), then renormalised.
 - :func:`varmin_network`: the whole-network form, one QP over the full weight matrix
   (``scipy.optimize.minimize``, SLSQP) for small studies where one solver sees every
   vehicle: the variance across vehicles of the fused estimates, plus the same pull.
@@ -148,15 +150,76 @@ def varmin(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, targe
         return FusionWeights(self_w, link_w)
     starts = np.flatnonzero(np.r_[True, host[1:] != host[:-1]])
     ends = np.r_[starts[1:], host.size]
+    rows = host[starts]  # [F] the vehicles that fuse
+    size = ends - starts + 1  # members of each row: itself and its neighbours
+    width = int(size.max())
+    # [F, M] each row's members (itself first), padded with itself and masked out
+    col = np.arange(width)
+    real = col[None, :] < size[:, None]
+    link = np.minimum(starts[:, None] + col[None, :] - 1, host.size - 1)
+    members = np.where(col[None, :] == 0, rows[:, None], np.asarray(graph.neighbour, int)[link])
+    members = np.where(real, members, rows[:, None])
+    g_rows = np.asarray(g_host, float)[rows]  # [F, 2, S]
+    y = np.einsum("fks,fms->fkm", g_rows, np.asarray(estimate_m, float)[members])  # [F, 2, M]
+    y = np.where(real[:, None, :], y, 0.0)
+    t = np.einsum("fks,fs->fk", g_rows, np.asarray(target_m, float)[rows])  # [F, 2]
+    prior = np.where(real, np.where(col[None, :] == 0, md.self_w[rows][:, None], md.link_w[link]), 0.0)
+    w, ok = _simplex_lsq_batch(y, t, prior, real, tie)
+    for f in np.flatnonzero(~ok):  # a weight at its bound: the active set, as scipy's NNLS finds it
+        m = int(size[f])
+        w[f, :m] = _simplex_lsq(y[f, :, :m], t[f], prior[f, :m], tie)
+    self_w[rows] = w[:, 0]
+    r_of_link = np.repeat(np.arange(rows.size), size - 1)
+    link_w[:] = w[r_of_link, np.arange(host.size) - starts[r_of_link] + 1]
+    return FusionWeights(self_w, link_w)
+
+
+def varmin_per_row(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, target_m: np.ndarray,
+                   neighbour_degree: np.ndarray | None = None, tie: float = 0.01) -> FusionWeights:
+    """:func:`varmin` solved one vehicle at a time with scipy's NNLS: the reference the
+    batched form is tested and benchmarked against (``tools/bench_fusion.py``); the same
+    weights to NNLS's accuracy (~1e-8)."""
+    md = max_degree(graph, neighbour_degree)
+    self_w = md.self_w.copy()
+    link_w = md.link_w.copy()
+    host = np.asarray(graph.host, int)
+    if host.size == 0:
+        return FusionWeights(self_w, link_w)
+    starts = np.flatnonzero(np.r_[True, host[1:] != host[:-1]])
+    ends = np.r_[starts[1:], host.size]
     for a, b in zip(starts, ends):
         i = int(host[a])
         members = np.r_[i, graph.neighbour[a:b]]
         y = g_host[i] @ estimate_m[members].T  # [2, m]: each estimate as it moves i's position
-        t = g_host[i] @ target_m[i]
-        prior = np.r_[md.self_w[i], md.link_w[a:b]]
-        w = _simplex_lsq(y, t, prior, tie)
+        w = _simplex_lsq(y, g_host[i] @ target_m[i], np.r_[md.self_w[i], md.link_w[a:b]], tie)
         self_w[i], link_w[a:b] = w[0], w[1:]
     return FusionWeights(self_w, link_w)
+
+
+def _simplex_lsq_batch(y: np.ndarray, target: np.ndarray, prior: np.ndarray, real: np.ndarray, tie: float):
+    """:func:`_simplex_lsq` for many rows at once where no weight meets its bound:
+    ``min ||y a - t||^2 + tie ||a - prior||^2`` subject to ``sum(a) = 1`` only, in closed
+    form (the KKT system ``(y^T y + tie I) a + lambda 1 = y^T t + tie prior``, ``1^T a =
+    1``), for ``y[F, 2, M]``, ``target[F, 2]``, ``prior[F, M]`` and the real columns
+    ``real[F, M]`` (padding: zero columns of ``y``, zero prior, left out of the sum).
+
+    Where the solution is non-negative it is the simplex problem's own (the bound is not
+    active); ``ok[F]`` says where. The others (a weight that wants to be negative) need
+    the active set: the caller solves them with NNLS. Hand-written because scipy solves
+    one such problem per call (about 100 us each: 0.2 s per update at penetration 1.0),
+    while this is one batched ``numpy.linalg.solve``."""
+    e = real.astype(float)  # the row-sum constraint, over the real columns only
+    h = np.einsum("fkm,fkn->fmn", y, y)
+    h += tie * np.eye(y.shape[2])[None]  # padding: tie on the diagonal, decoupled, zero right-hand side
+    rhs = np.stack([np.einsum("fkm,fk->fm", y, target) + tie * prior, e], axis=-1)  # [F, M, 2]
+    sol = np.linalg.solve(h, rhs)
+    xg, xe = sol[..., 0], sol[..., 1]
+    lam = ((e * xg).sum(axis=1) - 1.0) / (e * xe).sum(axis=1)
+    a = np.where(real, xg - lam[:, None] * xe, 0.0)
+    ok = np.all(a >= 0.0, axis=1) & np.isfinite(a).all(axis=1)
+    total = a.sum(axis=1)
+    a = a / np.where(ok & (total > 0), total, 1.0)[:, None]
+    return a, ok
 
 
 def varmin_network(graph: FusionGraph, estimate_pos_m: np.ndarray, neighbour_degree: np.ndarray | None = None,

@@ -128,3 +128,34 @@ def test_particle_counts_sum_to_p_and_round_each_weight():
     g3 = fusion.FusionGraph(1, np.array([0, 0]), np.array([0, 0]))
     sc, lc = fusion.particle_counts(np.array([1 / 3]), np.array([1 / 3, 1 / 3]), g3.host, 200)
     assert sc.tolist() == [67] and lc.tolist() == [67, 66]
+
+
+def test_varmin_solved_at_once_equals_one_nnls_per_vehicle():
+    """The batched closed form (row sum the only constraint) where no weight meets its
+    bound, NNLS where one does: the weights of scipy's NNLS per vehicle, to its own
+    accuracy (the row sum it enforces by a weighted extra row, ~1e-8)."""
+    rng = np.random.default_rng(11)
+    n_fallback = 0
+    for trial in range(12):
+        g = _random_graph(n=int(rng.integers(3, 60)), p=float(rng.uniform(0.05, 0.5)), seed=trial)
+        n = g.n
+        gm = np.tile(np.eye(2, 7)[None], (n, 1, 1)) + 0.3 * rng.standard_normal((n, 2, 7))
+        est = rng.normal(0.0, 2.0, (n, 7))
+        # the neighbourhood mean (reachable: no bound active), or a far target (bounds active)
+        tgt = fusion.neighbourhood_mean(g, est) if trial % 2 else np.tile(rng.normal(0.0, 4.0, 7), (n, 1))
+        got = fusion.varmin(g, gm, est, tgt)
+        ref = fusion.varmin_per_row(g, gm, est, tgt)
+        assert np.allclose(got.self_w, ref.self_w, atol=1e-7) and np.allclose(got.link_w, ref.link_w, atol=1e-7)
+        md = fusion.max_degree(g)
+        starts = np.flatnonzero(np.r_[True, g.host[1:] != g.host[:-1]]) if g.host.size else np.zeros(0, int)
+        ends = np.r_[starts[1:], g.host.size]
+        for a, b in zip(starts, ends):
+            i = int(g.host[a])
+            y = gm[i] @ est[np.r_[i, g.neighbour[a:b]]].T
+            want = fusion._simplex_lsq(y, gm[i] @ tgt[i], np.r_[md.self_w[i], md.link_w[a:b]], 0.01)
+            assert np.allclose(np.r_[got.self_w[i], got.link_w[a:b]], want, atol=1e-7)
+            _, ok = fusion._simplex_lsq_batch(y[None], (gm[i] @ tgt[i])[None],
+                                              np.r_[md.self_w[i], md.link_w[a:b]][None],
+                                              np.ones((1, b - a + 1), bool), 0.01)
+            n_fallback += int(not ok[0])
+    assert n_fallback > 0  # the far targets put some weights on their bound: that path ran too
