@@ -59,8 +59,8 @@ def main(argv=None) -> int:
             t_ref.append(t1 - t0)
             t_new.append(t2 - t1)
         d = max(np.abs(ref.self_w - new.self_w).max(), np.abs(ref.link_w - new.link_w).max())
-        starts = np.flatnonzero(np.r_[True, graph.host[1:] != graph.host[:-1]])
-        size = np.diff(np.r_[starts, graph.host.size]) + 1
+        starts, ends = graph.spans()
+        size = ends - starts + 1
         md = fusion.max_degree(graph)
         # the share of rows whose closed form is infeasible (a bound active): solved by NNLS
         n_bad = 0

@@ -58,6 +58,13 @@ class FusionGraph:
         if h.size and np.any(np.diff(h) < 0):
             raise ValueError("FusionGraph: links must be sorted by host")
 
+    def spans(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(starts, ends)`` ``[F]``: the links ``starts[f]:ends[f]`` of each vehicle that
+        fuses (``host[starts]``), in host order."""
+        h = np.asarray(self.host, int)
+        starts = np.flatnonzero(np.r_[True, h[1:] != h[:-1]]) if h.size else np.zeros(0, int)
+        return starts, np.r_[starts[1:], h.size].astype(int) if h.size else np.zeros(0, int)
+
     @property
     def degree(self) -> np.ndarray:
         """``[n]`` number of fusion neighbours of each vehicle."""
@@ -148,8 +155,7 @@ def varmin(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, targe
     host = np.asarray(graph.host, int)
     if host.size == 0:
         return FusionWeights(self_w, link_w)
-    starts = np.flatnonzero(np.r_[True, host[1:] != host[:-1]])
-    ends = np.r_[starts[1:], host.size]
+    starts, ends = graph.spans()
     rows = host[starts]  # [F] the vehicles that fuse
     size = ends - starts + 1  # members of each row: itself and its neighbours
     width = int(size.max())
@@ -185,8 +191,7 @@ def varmin_per_row(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarra
     host = np.asarray(graph.host, int)
     if host.size == 0:
         return FusionWeights(self_w, link_w)
-    starts = np.flatnonzero(np.r_[True, host[1:] != host[:-1]])
-    ends = np.r_[starts[1:], host.size]
+    starts, ends = graph.spans()
     for a, b in zip(starts, ends):
         i = int(host[a])
         members = np.r_[i, graph.neighbour[a:b]]
@@ -209,10 +214,15 @@ def _simplex_lsq_batch(y: np.ndarray, target: np.ndarray, prior: np.ndarray, rea
     one such problem per call (about 100 us each: 0.2 s per update at penetration 1.0),
     while this is one batched ``numpy.linalg.solve``."""
     e = real.astype(float)  # the row-sum constraint, over the real columns only
+    if not tie > 0.0:  # without the pull y^T y (rank 2) is singular: every row to NNLS
+        return np.zeros(prior.shape), np.zeros(prior.shape[0], bool)
     h = np.einsum("fkm,fkn->fmn", y, y)
     h += tie * np.eye(y.shape[2])[None]  # padding: tie on the diagonal, decoupled, zero right-hand side
     rhs = np.stack([np.einsum("fkm,fk->fm", y, target) + tie * prior, e], axis=-1)  # [F, M, 2]
-    sol = np.linalg.solve(h, rhs)
+    try:
+        sol = np.linalg.solve(h, rhs)
+    except np.linalg.LinAlgError:  # a singular row (a tie too small for its scale): all to NNLS
+        return np.zeros(prior.shape), np.zeros(prior.shape[0], bool)
     xg, xe = sol[..., 0], sol[..., 1]
     lam = ((e * xg).sum(axis=1) - 1.0) / (e * xe).sum(axis=1)
     a = np.where(real, xg - lam[:, None] * xe, 0.0)

@@ -147,8 +147,7 @@ def test_varmin_solved_at_once_equals_one_nnls_per_vehicle():
         ref = fusion.varmin_per_row(g, gm, est, tgt)
         assert np.allclose(got.self_w, ref.self_w, atol=1e-7) and np.allclose(got.link_w, ref.link_w, atol=1e-7)
         md = fusion.max_degree(g)
-        starts = np.flatnonzero(np.r_[True, g.host[1:] != g.host[:-1]]) if g.host.size else np.zeros(0, int)
-        ends = np.r_[starts[1:], g.host.size]
+        starts, ends = g.spans()
         for a, b in zip(starts, ends):
             i = int(g.host[a])
             y = gm[i] @ est[np.r_[i, g.neighbour[a:b]]].T
@@ -159,3 +158,19 @@ def test_varmin_solved_at_once_equals_one_nnls_per_vehicle():
                                               np.ones((1, b - a + 1), bool), 0.01)
             n_fallback += int(not ok[0])
     assert n_fallback > 0  # the far targets put some weights on their bound: that path ran too
+
+
+def test_varmin_without_the_pull_is_nnls_for_every_row():
+    """icl.varmin_tie_m2 = 0 (allowed): the closed form has no unique solution (y^T y has
+    rank 2), so every row goes to NNLS, as before the batched form."""
+    g = _random_graph(n=20, p=0.4, seed=2)
+    rng = np.random.default_rng(3)
+    gm = np.tile(np.eye(2, 6)[None], (g.n, 1, 1)) + 0.3 * rng.standard_normal((g.n, 2, 6))
+    est = rng.normal(0.0, 1.0, (g.n, 6))
+    tgt = fusion.neighbourhood_mean(g, est)
+    got, ref = fusion.varmin(g, gm, est, tgt, tie=0.0), fusion.varmin_per_row(g, gm, est, tgt, tie=0.0)
+    # (the same NNLS; its inputs differ by the rounding of the batched products)
+    assert np.allclose(got.self_w, ref.self_w, atol=1e-8) and np.allclose(got.link_w, ref.link_w, atol=1e-8)
+    _, ok = fusion._simplex_lsq_batch(np.ones((2, 2, 3)), np.ones((2, 2)), np.ones((2, 3)) / 3,
+                                      np.ones((2, 3), bool), 0.0)
+    assert not ok.any()
