@@ -254,7 +254,7 @@ class IclConfig:
     rule: str = param("varmin", choices=ICL_RULES, doc="fusion weight rule of the plain 'icl' mechanism")
     # ICL's filters draw on their neighbours' particles at every update, so each holds a
     # share of its neighbourhood's cloud; with 50 particles instead of 200 its RMSE moved by
-    # +0.04 m at 10 % and at 100 % penetration (rush hour, seeds 1-3; docs/results.md,
+    # +0.04-0.07 m at 10 % and at 100 % penetration (rush hour, seeds 1-3; docs/results.md,
     # "What speed costs in accuracy") while decentralized lost +0.16-0.23 m: a cheaper icl
     # for studies at high penetration. Among a handful of standing cars it is not free
     # (crossroad4, seeds 1-5: +0.24 m). The default keeps the paper's one count for all.
