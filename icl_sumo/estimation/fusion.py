@@ -140,6 +140,13 @@ def _simplex_lsq(y: np.ndarray, target: np.ndarray, prior: np.ndarray, tie: floa
     return a / s if s > 0 else prior
 
 
+def _max_degree_start(graph: FusionGraph, neighbour_degree):
+    """Both varmin forms start from the max-degree rows (the pull's target, and the rows
+    of vehicles without neighbours): ``(max-degree weights, self_w copy, link_w copy)``."""
+    md = max_degree(graph, neighbour_degree)
+    return md, md.self_w.copy(), md.link_w.copy()
+
+
 def varmin(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, target_m: np.ndarray,
            neighbour_degree: np.ndarray | None = None, tie: float = 0.01) -> FusionWeights:
     """The local variance-minimisation rule (module doc), one small QP per vehicle.
@@ -149,9 +156,7 @@ def varmin(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarray, targe
     (:func:`neighbourhood_mean`, or its consensus estimate of the network mean); ``tie``
     [m^2]: the pull toward the max-degree row.
     """
-    md = max_degree(graph, neighbour_degree)
-    self_w = md.self_w.copy()
-    link_w = md.link_w.copy()
+    md, self_w, link_w = _max_degree_start(graph, neighbour_degree)
     host = np.asarray(graph.host, int)
     if host.size == 0:
         return FusionWeights(self_w, link_w)
@@ -185,9 +190,7 @@ def varmin_per_row(graph: FusionGraph, g_host: np.ndarray, estimate_m: np.ndarra
     """:func:`varmin` solved one vehicle at a time with scipy's NNLS: the reference the
     batched form is tested and benchmarked against (``tools/bench_fusion.py``); the same
     weights to NNLS's accuracy (~1e-8)."""
-    md = max_degree(graph, neighbour_degree)
-    self_w = md.self_w.copy()
-    link_w = md.link_w.copy()
+    md, self_w, link_w = _max_degree_start(graph, neighbour_degree)
     host = np.asarray(graph.host, int)
     if host.size == 0:
         return FusionWeights(self_w, link_w)

@@ -104,11 +104,10 @@ def _reset_peak() -> bool:
     reset took."""
     libc = _libc()
     if libc is not None:
-        try:
-            libc.malloc_trim.argtypes = (ctypes.c_size_t,)
-            libc.malloc_trim(0)
-        except AttributeError:
-            pass
+        trim = getattr(libc, "malloc_trim", None)  # glibc has it; the kept memory stays otherwise
+        if trim is not None:
+            trim.argtypes = (ctypes.c_size_t,)
+            trim(0)
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
@@ -124,8 +123,8 @@ def _status_kb(field: str) -> float | None:
             for line in f:
                 if line.startswith(field + ":"):
                     return float(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        pass
+    except (OSError, ValueError, IndexError):  # no /proc (not Linux), or a line not in kB
+        return None
     return None
 
 
