@@ -672,10 +672,10 @@ class FastRbpfBank:
         self.last_pairs = None
         conditioning = cfg.use_road and cfg.road_conditioning
         if len(pf) and f:
-            if pf.size < 2 or np.all(pf[1:] >= pf[:-1]):  # already grouped by filter: no copies
+            order, spans = self._order_and_spans(pf, pv, fix)
+            if order is None:  # already in the update's order: no copies
                 order = np.arange(pf.size)
             else:
-                order = np.argsort(pf, kind="stable")
                 pf, pv = pf[order], pv[order]
                 if states is not None:
                     states = states.take(order)
@@ -711,7 +711,7 @@ class FastRbpfBank:
             if conditioning:
                 if states is None:
                     states = self.pair_states(pf, pv, fix)
-                err, pcov, oneway = self._condition(pf, pv, fix, states, starts, rows, ll)
+                err, pcov, oneway = self._condition(pf, pv, fix, states, starts, rows, ll, spans)
                 unknown &= ~oneway  # a one-way street has one direction to match
             else:
                 gc = self._pair_shift(pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
@@ -735,7 +735,7 @@ class FastRbpfBank:
                 self.last_pairs = self._pair_estimates(order, w, gc, post)
         return effective_sample_size(self.log_w)
 
-    def _condition(self, pf, pv, fix: FixInput, states: "PairStates", starts, rows, ll):
+    def _condition(self, pf, pv, fix: FixInput, states: "PairStates", starts, rows, ll, spans):
         """The road part of :meth:`update` for pairs ``(pf[K], pv[K])`` grouped by filter
         (``starts``, ``rows``: each filter's first pair and its row): each member's road
         measurement (``G_i C_p`` and the positions made block by block), the filters' weights (``ll[F, P]``: the other log-likelihoods of this
@@ -745,7 +745,8 @@ class FastRbpfBank:
         one-way street.
 
         The filters are taken in blocks of at most ``update_block_points`` points
-        (:meth:`_blocks`; whole filters, neighbours together), so that the ``[K, P]``
+        (:meth:`_blocks`; whole filters, neighbours together; ``spans``: each block's
+        ``(first, end)`` filter segments, one run of the pairs, :meth:`pair_order`), so that the ``[K, P]``
         measurement is never whole in memory; every number of a filter is the same
         whatever the blocks (its members' lanes are exact, its sums its own)."""
         cfg = self.config
@@ -768,14 +769,13 @@ class FastRbpfBank:
         members = np.diff(np.r_[starts, k])
         cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
         width = self._shift_width(pf)  # the whole update's form of G C, for every block
-        for seg in self._blocks(pf, pv, fix, starts):
-            if seg is None:  # one block: the arrays themselves, no copies
-                idx, st_b, s0, r_b = slice(None), states, starts, rows
-            else:
-                lo, hi = starts[seg], np.r_[starts, k][seg + 1]
-                idx = np.repeat(lo - np.cumsum(np.r_[0, (hi - lo)[:-1]]), hi - lo) + np.arange(int((hi - lo).sum()))
-                st_b = states.take(idx)
-                s0, r_b = np.r_[0, np.cumsum(hi - lo)[:-1]], rows[seg]
+        ends = np.r_[starts[1:], k]
+        for a_seg, b_seg in spans:  # each block a run of pairs: views, no copies
+            lo, hi = int(starts[a_seg]), int(ends[b_seg - 1])
+            idx = slice(lo, hi)
+            st_b = states if (lo, hi) == (0, k) else states.take(idx)
+            seg = slice(a_seg, b_seg)
+            s0, r_b = starts[seg] - lo, rows[seg]
             pf_b, pv_b = pf[idx], pv[idx]
             gc_b = self._pair_shift(pf_b, pv_b, fix, width)  # [k_b, P, 2] G_i C_p (after the fresh conditioning)
             meas = self._road(pf_b, pv_b, fix, gc_b, st_b.mu, st_b.cov)
@@ -783,8 +783,7 @@ class FastRbpfBank:
             # likelihood (log_z), a moving one: a new factor (log_z = 0)
             ll[r_b] += np.add.reduceat(meas.log_lik - st_b.log_z, s0, axis=0)
             # the fit under the weights before this update (as _note_fit)
-            fit[r_b] = self._fit_of(r_b, np.add.reduceat(meas.log_lik, s0, axis=0),
-                                    members[seg if seg is not None else slice(None)])
+            fit[r_b] = self._fit_of(r_b, np.add.reduceat(meas.log_lik, s0, axis=0), members[seg])
             self.log_w[r_b] = normalise_log_weights(self.log_w[r_b] + ll[r_b])
             done[r_b] = True
             if meas.lane is not None and one is not None:
@@ -794,16 +793,12 @@ class FastRbpfBank:
             # standing member's parent, unconditioned, with this update's likelihood for
             # the next ratio; a moving member's conditioned state), and the pairs'
             # estimates, in one pass per pair (the numpy form: the reference)
-            if seg is None:  # written in place: this update's pairs are the stored rows' head
-                heads = (mu_s[:k], cov_s[:k], log_z_s[:k], err, pcov)
-                got = cond(np.exp(self.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing, out=heads)
-                for a, o in zip(heads, got):
-                    if o is not a:  # (the numpy form makes its own arrays)
-                        a[...] = o
-            else:
-                got = cond(np.exp(self.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing)
-                for a, o in zip((mu_s, cov_s, log_z_s, err, pcov), got):
-                    a[idx] = o
+            # written in place: this update's pairs are the stored rows' head, in their order
+            heads = (mu_s[idx], cov_s[idx], log_z_s[idx], err[idx], pcov[idx])
+            got = cond(np.exp(self.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing, out=heads)
+            for a, o in zip(heads, got):
+                if o is not a:  # (the numpy form makes its own arrays)
+                    a[...] = o
             del meas, got, gc_b
         self.fit = fit
         rest = ~done  # the filters without members: renormalised as every filter is once per update
@@ -821,7 +816,7 @@ class FastRbpfBank:
         members' mean position and cut into runs of about that many points (a block may
         exceed it by one filter's points), so that a
         block's vehicles are neighbours (a vehicle's lane candidates are planned once per
-        block it is in)."""
+        block it is in). Each array is ascending."""
         k, p = pf.size, self.n_particles
         budget = max(int(self.config.update_block_points), 1)
         if k * p <= budget:
@@ -833,6 +828,39 @@ class FastRbpfBank:
         n_blocks = int(np.ceil(k * p / budget))
         b = np.minimum((cut - 1) * n_blocks // (k * p), n_blocks - 1)
         return [np.sort(o[b == j]) for j in range(n_blocks) if np.any(b == j)]
+
+    def pair_order(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray | None:
+        """The order in which :meth:`update` takes pairs ``(pair_filter[K],
+        pair_vehicle[K])``: grouped by filter (each filter's pairs in the order given) and
+        the filters block by block (:meth:`_blocks`; ascending within a block), so that
+        each block of the update is one run of pairs (views of the arrays, no copies).
+        Returns that permutation ``[K]``, or None when the pairs are in it already (then
+        nothing is copied). Pairs in this order give the same numbers as in any other:
+        every filter's sums run over its own members in the same order."""
+        return self._order_and_spans(pair_filter, pair_vehicle, fix)[0]
+
+    def _order_and_spans(self, pair_filter, pair_vehicle, fix: FixInput):
+        """``(order, spans)``: :meth:`pair_order`, and the update's blocks in that order as
+        ``(first, end)`` ranges of its filter segments (the runs of one filter's pairs)."""
+        pf = np.asarray(pair_filter, dtype=int).ravel()
+        pv = np.asarray(pair_vehicle, dtype=int).ravel()
+        order = None if pf.size < 2 or np.all(pf[1:] >= pf[:-1]) else np.argsort(pf, kind="stable")
+        spf = pf if order is None else pf[order]
+        starts = np.flatnonzero(np.r_[True, spf[1:] != spf[:-1]]) if spf.size else np.zeros(0, int)
+        blocks = self._blocks(spf, pv if order is None else pv[order], fix, starts)
+        if blocks[0] is None:
+            spans = [(0, starts.size)]
+        else:
+            ends = np.r_[starts[1:], spf.size]
+            seg = np.concatenate(blocks)  # the filters (segments) block after block
+            lo, n = starts[seg], ends[seg] - starts[seg]
+            within = np.repeat(lo - np.cumsum(np.r_[0, n[:-1]]), n) + np.arange(int(n.sum()))
+            order = within if order is None else order[within]
+            cut = np.cumsum([0] + [len(b_) for b_ in blocks])
+            spans = list(zip(cut[:-1].tolist(), cut[1:].tolist()))
+        if order is not None and np.array_equal(order, np.arange(pf.size)):
+            order = None
+        return order, spans
 
     def _prune_stored(self, pf: np.ndarray, states: "PairStates") -> None:
         """Drop the stored pairs that this update renews (their states are in ``states``
@@ -1084,6 +1112,10 @@ class FastRbpfBank:
         self.predict(dt_s)
         pf = np.asarray(pair_filter, dtype=int).ravel()
         pv = np.asarray(pair_vehicle, dtype=int).ravel()
+        # the pairs in the update's order from the start: their states are made in it (no copy)
+        order = self.pair_order(pf, pv, fix) if pf.size and self.n_filters else None
+        if order is not None:
+            pf, pv = pf[order], pv[order]
         states = None
         if cfg.use_road and cfg.road_conditioning and pf.size:
             states = self.pair_states(pf, pv, fix)
@@ -1096,6 +1128,13 @@ class FastRbpfBank:
         if pf.size and (cfg.recovery_fraction > 0 or cfg.recovery_burst_fraction > 0):
             self.inject(pf, pv, fix)
         err, pcov = self.last_pairs if self.last_pairs is not None else (None, None)
+        if order is not None:  # back to the caller's order of the pairs
+            inv = np.empty_like(order)
+            inv[order] = np.arange(order.size)
+            err = None if err is None else err[inv]
+            pcov = None if pcov is None else pcov[inv]
+            self.last_pairs = None if self.last_pairs is None else (err, pcov)
+            self._ambiguous = self._ambiguous[inv] if len(self._ambiguous) == order.size else self._ambiguous
         return BankStep(mean, cov, ess, resampled, err, pcov)
 
     def inject(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray:

@@ -250,9 +250,11 @@ def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, cross
         np.testing.assert_array_equal(a.bias_m, b.bias_m)
         np.testing.assert_array_equal(a.log_w, b.log_w)
         np.testing.assert_array_equal(a.fit, b.fit)
-        np.testing.assert_array_equal(a._stored_row, b._stored_row)
+        # the stored pairs are the same; their storage order follows the blocks (by filter row and key here)
+        oa, ob = (np.lexsort((x._stored.key, x._stored_row)) for x in (a, b))
+        np.testing.assert_array_equal(a._stored_row[oa], b._stored_row[ob])
         for field in ("key", "mu", "cov", "log_z", "standing", "t_s", "sats"):
-            np.testing.assert_array_equal(getattr(a._stored, field), getattr(b._stored, field), err_msg=field)
+            np.testing.assert_array_equal(getattr(a._stored, field)[oa], getattr(b._stored, field)[ob], err_msg=field)
         for field in ("bias_m", "bias_cov_m2", "ess", "resampled", "pair_error_m", "pair_cov_m2"):
             np.testing.assert_array_equal(getattr(steps[0], field), getattr(steps[1], field), err_msg=field)
     assert blocked  # the small budget did split the update
