@@ -60,6 +60,7 @@ from .state_kernels import (
     condition_pairs_numpy,
     gather_particles,
     pair_moments,
+    predicted_states,
 )
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
@@ -971,9 +972,7 @@ class FastRbpfBank:
         k, p = pf.size, self.n_particles
         r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv], cfg.min_cross_sigma_m)
         sats = satellite_mask(fix)[pv]
-        mu = np.zeros((k, p, 2))
         cov = r_cov.copy()
-        log_z = np.zeros((k, p))
         rho = np.zeros(k)
         st = self._stored
         src = _lookup_pairs(self._stored_row, st.key, pf, key)
@@ -982,13 +981,13 @@ class FastRbpfBank:
             has[has] = self._t_s - st.t_s[src[has]] <= cfg.state_memory_s
             s_ = src[has]
             age = self._t_s - st.t_s[s_]
-            mu[has] = st.mu[s_]
             cov[has] = st.cov[s_]
-            log_z[has] = np.where(st.standing[s_][:, None], st.log_z[s_], 0.0)
             tau = cfg.fix_error_tau_s
             r = np.exp(-age / tau) if tau > 0 else np.zeros(age.size)
             rho[has] = np.where(st.sats[s_] == sats[has], r, 0.0)
-        mu *= rho[:, None, None]
+        src = np.where(has, src, -1)
+        use_z = st.standing[np.maximum(src, 0)] & has if len(st.standing) else np.zeros(k, bool)  # stood: its ratio
+        mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
         cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
         return PairStates(key, mu, cov, log_z, self._standing(pv, fix), np.full(k, self._t_s), sats)
 

@@ -67,6 +67,58 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
         gather_particles_numpy(mu, log_z, pairs, anc_row, anc)
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _predicted(mu_src, log_z_src, src, rho, use_z, mu, log_z):
+    for k in prange(src.size):
+        j = src[k]
+        if j < 0:
+            continue  # a new pair: the zeros it was made with
+        r = rho[k]
+        for p in range(mu.shape[1]):
+            mu[k, p, 0] = np.float64(mu_src[j, p, 0]) * r
+            mu[k, p, 1] = np.float64(mu_src[j, p, 1]) * r
+            log_z[k, p] = np.float64(log_z_src[j, p]) if use_z[k] else 0.0
+
+
+def predicted_states_numpy(mu_src: np.ndarray, log_z_src: np.ndarray, src: np.ndarray, rho: np.ndarray,
+                           use_z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of :func:`predicted_states`."""
+    k, p = src.size, mu_src.shape[1]
+    mu, log_z = np.zeros((k, p, 2)), np.zeros((k, p))
+    has = src >= 0
+    mu[has] = mu_src[src[has]]
+    log_z[has] = np.where(use_z[has][:, None], log_z_src[src[has]], 0.0)
+    mu *= np.where(has, rho, 0.0)[:, None, None]
+    return mu, log_z
+
+
+def predicted_states(mu_src: np.ndarray, log_z_src: np.ndarray, src: np.ndarray, rho: np.ndarray,
+                     use_z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The predicted per-particle states of ``K`` pairs from the stored ones, in one
+    compiled pass per pair: ``mu[k] = rho[k] * mu_src[src[k]]`` and ``log_z[k] =
+    log_z_src[src[k]]`` where ``use_z[k]`` (else 0), both zero for ``src[k] < 0`` (a new
+    pair). ``mu_src[K', P, 2]``, ``log_z_src[K', P]`` (float64 or float32: the stored
+    states); ``src, rho, use_z [K]``. Returns float64 ``(mu [K, P, 2], log_z [K, P])``.
+
+    Why hand-written: in numpy this is a zeroed array, a fancy-indexed gather into it and
+    a scaling pass, for each of the two (five passes over ``[K, P]``, the largest arrays
+    of an update); the loop writes each value once. The same values to the bit as
+    :func:`predicted_states_numpy`, the reference."""
+    src = np.asarray(src, np.int64)
+    k, p = src.size, mu_src.shape[1]
+    if (src.size and src.max() >= mu_src.shape[0]) or log_z_src.shape != mu_src.shape[:2] or mu_src.shape[2:] != (2,) \
+            or np.shape(rho) != (k,) or np.shape(use_z) != (k,):
+        raise ValueError(f"predicted_states: indices or shapes do not fit stored states of shape {mu_src.shape}")
+    ok = (mu_src.dtype in (np.float64, np.float32) and log_z_src.dtype == mu_src.dtype
+          and mu_src.flags.c_contiguous and log_z_src.flags.c_contiguous)
+    if not ok:
+        return predicted_states_numpy(mu_src, log_z_src, src, rho, use_z)
+    mu, log_z = np.zeros((k, p, 2)), np.zeros((k, p))
+    _predicted(mu_src, log_z_src, src, np.ascontiguousarray(rho, np.float64), np.ascontiguousarray(use_z, np.bool_),
+               mu, log_z)
+    return mu, log_z
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing, log_lik,
                      mu_store, cov_store, log_z_store, err, pcov):

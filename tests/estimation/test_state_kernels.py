@@ -1,9 +1,14 @@
-"""The compiled gather of the members' particle states equals the numpy reference."""
+"""The compiled passes over the members' particle states equal their numpy references."""
 
 import numpy as np
 import pytest
 
-from icl_sumo.estimation.state_kernels import gather_particles, gather_particles_numpy
+from icl_sumo.estimation.state_kernels import (
+    gather_particles,
+    gather_particles_numpy,
+    predicted_states,
+    predicted_states_numpy,
+)
 
 
 def test_gather_particles_equals_numpy_reference():
@@ -106,3 +111,25 @@ def test_compact_rows_equals_the_fancy_index_and_works_in_place():
         else:
             with pytest.raises(IndexError):
                 compact_rows(a.copy(), src)
+
+
+def test_predicted_states_equal_the_numpy_reference_to_the_bit():
+    """The compiled gather-and-decay of the stored states against its numpy form, for
+    float32 and float64 stores, new pairs (src = -1), a zero decay and standing pairs."""
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        mu_src = rng.normal(size=(30, 17, 2)).astype(dtype)
+        log_z_src = rng.normal(size=(30, 17)).astype(dtype)
+        src = rng.integers(-1, 30, size=50)
+        rho = rng.random(50)
+        rho[::7] = 0.0
+        use_z = rng.random(50) < 0.4
+        got = predicted_states(mu_src, log_z_src, src, rho, use_z)
+        want = predicted_states_numpy(mu_src, log_z_src, src, rho, use_z)
+        for g, w in zip(got, want):
+            assert g.dtype == np.float64
+            np.testing.assert_array_equal(g, w)
+        assert np.all(got[0][src < 0] == 0.0) and np.all(got[1][src < 0] == 0.0)
+        assert np.all(got[1][(src >= 0) & ~use_z] == 0.0)
+    with pytest.raises(ValueError, match="predicted_states"):
+        predicted_states(mu_src, log_z_src, np.array([30]), np.ones(1), np.ones(1, bool))
