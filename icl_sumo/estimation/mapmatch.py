@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.special import ndtr
 
@@ -328,7 +329,8 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
         pts = plan.order[plan.fast_points]  # points, or rows of per_row points
         if pts.size:
             measure_groups(plan.qx, plan.qy, pts, per_row, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
-                           *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs)
+                           *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs,
+                           numba.get_num_threads())
         if plan.n_scored < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
             if per_row == 1:
                 left = np.ones(n, dtype=bool)

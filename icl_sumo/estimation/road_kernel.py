@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..network.lane_kernels import CELL_M, gather_rows, nearest_in_group
+from ..network.lane_kernels import CELL_M, gather_rows, interleaved, interleaved_span, nearest_in_group
 
 _SQRT1_2 = 0.7071067811865476
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -127,7 +127,7 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
                    seg_width, lim, cov, cov_inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma,
-                   gain, lane_out):
+                   gain, lane_out, threads):
     """The lane query and the measurement in one pass: for each group ``j`` its points, the
     finite ones of the rows ``rows[g0[j]:g1[j]]`` (row ``i``: the flat points ``i * inner ..
     i * inner + inner - 1`` of ``qx, qy`` and of the outputs; ``inner = 1``: ``rows`` are
@@ -137,11 +137,16 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
     :func:`icl_sumo.network.lanes._foot_d2` and ``_fields``), then :func:`road_terms`'
     measurement with covariance ``cov[o // cov_inner]`` for output row ``o``. Segment
     columns as :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`. Non-finite points
-    are left as they are. Groups run in parallel (each output row is written by one
+    are left as they are. Groups run in parallel on ``threads`` threads, interleaved
+    (:func:`icl_sumo.network.lane_kernels.interleaved`; each output row is written by one
     group)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
-    for j in prange(g0.size):
+    per, nt = interleaved_span(g0.size, threads)
+    for jj in prange(per * nt):  # the groups interleaved over the threads (their sizes differ)
+        j = interleaved(jj, per, nt)
+        if j >= g0.size:
+            continue
         i0, i1 = g0[j], g1[j]
         cap = (i1 - i0) * inner
         px = np.empty(cap)  # the group's points, gathered here (no copy of all points outside)

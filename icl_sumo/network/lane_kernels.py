@@ -14,7 +14,12 @@ cloud into cells first and scores each cell's points only against the candidates
 can be nearest to some point of the cell (an exact bound, below), which is what makes
 the loop cost about two segments per point instead of the list's length. Groups are
 independent, so the loops over groups run on every core (``prange``; each point's
-answer does not depend on the thread that computes it).
+answer does not depend on the thread that computes it). numba hands each thread one
+contiguous run of a loop's iterations, and the groups differ in size (a vehicle's
+points are its particles in every filter it is in), so the loops take the groups
+interleaved (:func:`interleaved`: thread ``t`` gets groups ``t, t + T, ...``): one
+block at penetration 1.0 took 122 ms in order and 91 ms interleaved on two threads, the
+same answers.
 """
 
 from __future__ import annotations
@@ -27,6 +32,25 @@ from numba import njit, prange
 # cells of the pruning (m): small against the 3 m between lane centre lines, large against
 # the 5-20 cm between the particles of one filter
 CELL_M = 1.0
+
+
+@njit(cache=True, nogil=True)
+def interleaved_span(n, threads):
+    """``(per, threads)`` of the interleaved loop over ``n`` groups on ``threads`` threads
+    (``numba.get_num_threads()``, passed in by the caller: read inside a compiled function
+    it would keep the function from being cached): ``prange(per * threads)`` with
+    :func:`interleaved`."""
+    t = max(threads, 1)
+    return (n + t - 1) // t, t
+
+
+@njit(cache=True, nogil=True, inline="always")
+def interleaved(jj, per, threads):
+    """The group of iteration ``jj`` of ``prange(per * threads)``: the thread that runs
+    iterations ``t * per .. (t + 1) * per - 1`` takes groups ``t, t + threads, ...`` (may
+    be ``>= n``: skip it), so that neighbouring groups, of similar sizes, go to different
+    threads. Each group is still taken once."""
+    return (jj % per) * threads + jj // per
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -148,13 +172,18 @@ def nearest_in_group(px, py, i0, i1, a, b, cand, ax, ay, dx, dy, inv_len2, cell_
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2, best_seg, best_t):
+def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2, best_seg, best_t, threads):
     """For each group ``j``: points ``g0[j]:g1[j]`` of ``px, py`` against the candidate
     segments ``cand[c0[j]:c1[j]]`` (ascending). Writes, per point, the squared distance to
     the nearest candidate (``best_d2``), its segment (``best_seg``; the lowest index among
     exact ties) and the foot parameter ``t`` in [0, 1] (``best_t``). Points of groups
-    without candidates are left as they are. Groups run in parallel."""
-    for j in prange(g0.size):
+    without candidates are left as they are. Groups run in parallel on ``threads`` threads
+    (:func:`interleaved`)."""
+    per, nt = interleaved_span(g0.size, threads)
+    for jj in prange(per * nt):
+        j = interleaved(jj, per, nt)
+        if j >= g0.size:
+            continue
         a, b = c0[j], c1[j]
         if b <= a:
             continue
@@ -171,13 +200,18 @@ def score_groups(px, py, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, best_d2
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def group_centres(qx, qy, rows, inner, starts, cx, cy, r2, n_finite):
+def group_centres(qx, qy, rows, inner, starts, cx, cy, r2, n_finite, threads):
     """Per group ``j``: its points are the finite ones of the rows ``rows[starts[j]:starts[j
     + 1]]``, row ``i`` being the flat points ``i * inner .. i * inner + inner - 1`` of ``qx,
     qy`` (``inner = 1``: ``rows`` are points). Writes the centre, the mean of those points
     (``cx, cy``), ``r2``, the largest squared distance of a point from it, and ``n_finite``,
-    their number (0: centre NaN). One pass over the points, no gathered copies."""
-    for j in prange(starts.size - 1):
+    their number (0: centre NaN). One pass over the points, no gathered copies; groups in
+    parallel on ``threads`` threads (:func:`interleaved`)."""
+    per, nt = interleaved_span(starts.size - 1, threads)
+    for jj in prange(per * nt):
+        j = interleaved(jj, per, nt)
+        if j >= starts.size - 1:
+            continue
         s0 = starts[j]
         s1 = starts[j + 1]
         sx = 0.0

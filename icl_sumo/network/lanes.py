@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -522,7 +523,7 @@ class LaneMap:
                 t = np.zeros(n_f)
                 ax, ay, dx, dy = self._x_cols
                 score_groups(px, py, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
-                             ax, ay, dx, dy, self._x_inv_len2, d2, seg, t)
+                             ax, ay, dx, dy, self._x_inv_len2, d2, seg, t, numba.get_num_threads())
                 for o, v in zip(out, self._fields(px, py, d2, seg, t, lim)):
                     o[pts] = v
             else:  # the numpy blocks over the whole grouped order
@@ -602,7 +603,7 @@ class LaneMap:
         cx, cy, r2 = np.empty(size.size), np.empty(size.size), np.empty(size.size)
         n_finite = np.empty(size.size, np.int64)
         group_centres(qx, qy, np.ascontiguousarray(pts, np.int64), inner, starts.astype(np.int64), cx, cy, r2,
-                      n_finite)
+                      n_finite, numba.get_num_threads())
         void = n_finite == 0  # (rows only) groups without a finite point: the general path, which matches none
         if void.any():
             cx[void], cy[void], r2[void] = 0.0, 0.0, 0.0
