@@ -60,6 +60,7 @@ from .state_kernels import (
     condition_pairs_numpy,
     gather_particles,
     pair_moments,
+    pair_slots,
     predicted_states,
 )
 
@@ -649,7 +650,7 @@ class FastRbpfBank:
         gp[frow, slot] = g
         sh = self.bias_m[rows] @ gp.reshape(len(rows), 2 * m, s).transpose(0, 2, 1)  # [F', P, 2M]
         sh = sh.reshape(len(rows), self.n_particles, m, 2)
-        return sh[frow, :, slot]  # [K, P, 2]
+        return pair_slots(sh, frow, slot)  # [K, P, 2]: sh[frow, :, slot]
 
     def update(self, pair_filter, pair_vehicle, fix: FixInput, states: "PairStates | None" = None) -> np.ndarray:
         """Weight every filter by its members' likelihoods; returns ESS ``[F]``.

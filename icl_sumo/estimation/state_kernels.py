@@ -68,6 +68,34 @@ def gather_particles(mu: np.ndarray, log_z: np.ndarray, pairs: np.ndarray, anc_r
 
 
 @njit(cache=True, nogil=True, parallel=True)
+def _pair_slots(sh, frow, slot, out):
+    for k in prange(frow.size):
+        f = frow[k]
+        m = slot[k]
+        for p in range(sh.shape[1]):
+            out[k, p, 0] = sh[f, p, m, 0]
+            out[k, p, 1] = sh[f, p, m, 1]
+
+
+def pair_slots(sh: np.ndarray, frow: np.ndarray, slot: np.ndarray) -> np.ndarray:
+    """``sh[frow, :, slot]``: ``[K, P, 2]`` from per-filter values ``sh[F', P, M, 2]``, pair
+    ``k`` reading filter ``frow[k]``'s slot ``slot[k]`` (the ``G C`` shifts of
+    :meth:`~icl_sumo.estimation.rbpf.FastRbpfBank._pair_shift`). A copy, in one compiled
+    pass per pair over the cores (numpy's fancy index reads the strided slots on one);
+    the same values to the bit."""
+    frow = np.asarray(frow, np.int64)
+    slot = np.asarray(slot, np.int64)
+    if (sh.ndim != 4 or sh.shape[3] != 2 or frow.shape != slot.shape or sh.dtype != np.float64
+            or not sh.flags.c_contiguous):
+        return sh[frow, :, slot]
+    if frow.size and (frow.min() < 0 or frow.max() >= sh.shape[0] or slot.min() < 0 or slot.max() >= sh.shape[2]):
+        raise ValueError(f"pair_slots: indices out of range for values of shape {sh.shape}")
+    out = np.empty((frow.size, sh.shape[1], 2))
+    _pair_slots(sh, frow, slot, out)
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
 def _predicted(mu_src, log_z_src, src, rho, use_z, mu, log_z):
     for k in prange(src.size):
         j = src[k]

@@ -6,6 +6,7 @@ import pytest
 from icl_sumo.estimation.state_kernels import (
     gather_particles,
     gather_particles_numpy,
+    pair_slots,
     predicted_states,
     predicted_states_numpy,
 )
@@ -133,3 +134,14 @@ def test_predicted_states_equal_the_numpy_reference_to_the_bit():
         assert np.all(got[1][(src >= 0) & ~use_z] == 0.0)
     with pytest.raises(ValueError, match="predicted_states"):
         predicted_states(mu_src, log_z_src, np.array([30]), np.ones(1), np.ones(1, bool))
+
+
+def test_pair_slots_equal_numpy_fancy_indexing():
+    rng = np.random.default_rng(2)
+    sh = rng.normal(size=(6, 11, 4, 2))
+    frow = rng.integers(0, 6, 40)
+    slot = rng.integers(0, 4, 40)
+    np.testing.assert_array_equal(pair_slots(sh, frow, slot), sh[frow, :, slot])
+    assert pair_slots(sh, frow[:0], slot[:0]).shape == (0, 11, 2)
+    with pytest.raises(ValueError, match="pair_slots"):
+        pair_slots(sh, np.array([6]), np.array([0]))
