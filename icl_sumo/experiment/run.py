@@ -56,6 +56,7 @@ from ..gnss.simulator import GnssSimulator, raw_fixes
 from ..gnss.time import utc_to_gps_s
 from .interrupts import HeldSignals, Terminated, signal_name
 from .memory import RunPeak, keep_freed_memory, peak_rss_mb
+from .threads import one_blas_thread
 from ..network.build import ensure_network, sumo_binary
 from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
@@ -389,6 +390,7 @@ def run_scenario(
 def _run_scenario(scenario: Scenario, out_dir: Path | None, progress: bool, log, cache_log, peak: RunPeak) -> Path:
     target = check_out_dir(out_dir, scenario)
     keep_freed_memory()  # the filters' large arrays: keep freed memory for the next update (memory.py)
+    one_blas_thread()  # the small batched products: no BLAS threads against numba's (threads.py)
     inputs = prepare(scenario, log=cache_log)
     loop_inputs = warm_up(scenario, inputs, progress=progress, log=cache_log)
     created = _create_run_folder(target)
