@@ -837,8 +837,10 @@ class FastRbpfBank:
         the filters block by block (:meth:`_blocks`; ascending within a block), so that
         each block of the update is one run of pairs (views of the arrays, no copies).
         Returns that permutation ``[K]``, or None when the pairs are in it already (then
-        nothing is copied). Pairs in this order give the same numbers as in any other:
-        every filter's sums run over its own members in the same order."""
+        nothing is copied). Without road conditioning (no blocks) it only groups them by
+        filter. The numbers are the same as for the pairs in the order given as long as
+        that order lists each filter's members in the same relative order (every filter's
+        sums run over its own members in that order)."""
         return self._order_and_spans(pair_filter, pair_vehicle, fix)[0]
 
     def _order_and_spans(self, pair_filter, pair_vehicle, fix: FixInput):
@@ -849,7 +851,8 @@ class FastRbpfBank:
         order = None if pf.size < 2 or np.all(pf[1:] >= pf[:-1]) else np.argsort(pf, kind="stable")
         spf = pf if order is None else pf[order]
         starts = np.flatnonzero(np.r_[True, spf[1:] != spf[:-1]]) if spf.size else np.zeros(0, int)
-        blocks = self._blocks(spf, pv if order is None else pv[order], fix, starts)
+        conditioning = self.config.use_road and self.config.road_conditioning  # (only it runs in blocks)
+        blocks = self._blocks(spf, pv if order is None else pv[order], fix, starts) if conditioning else [None]
         if blocks[0] is None:
             spans = [(0, starts.size)]
         else:

@@ -18,7 +18,7 @@ answer does not depend on the thread that computes it). numba hands each thread 
 contiguous run of a loop's iterations, and the groups differ in size (a vehicle's
 points are its particles in every filter it is in), so the loops take the groups
 interleaved (:func:`interleaved`: thread ``t`` gets groups ``t, t + T, ...``): one
-block at penetration 1.0 took 122 ms in order and 91 ms interleaved on two threads, the
+block at penetration 1.0 took 121 ms in order and 92 ms interleaved on two threads, the
 same answers.
 """
 

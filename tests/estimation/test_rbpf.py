@@ -261,6 +261,41 @@ def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, cross
     assert len(banks[0]._stored_row) > len(pf)  # members that missed the last update are kept
 
 
+def test_pairs_in_any_filter_order_give_the_same_filters_and_come_back_in_it(grid_lane_map, crossing):
+    """A blocked bank given its pairs with the filters in reverse order (each filter's
+    members in the same order) against an unblocked one given them sorted: the same
+    filters and stored pairs to the bit, and the per-pair estimates in the caller's order.
+    ``pair_order`` of pairs already in the update's order is None (nothing copied)."""
+    sc, fis = crossing
+    fis = fis[:20]
+    v = len(sc.ids)
+    banks = [FastRbpfBank(estimation_config(n_particles=100, update_block_points=b), grid_lane_map,
+                          np.random.default_rng(4)) for b in (1 << 30, 1 << 10)]
+    members = np.random.default_rng(8)
+    n_f = 6
+    for k, fi in enumerate(fis):
+        pf, pv = np.nonzero(members.random((n_f, v)) < 0.6)
+        rev = np.concatenate([np.flatnonzero(pf == f) for f in range(n_f - 1, -1, -1)])  # filters reversed
+        steps = []
+        for bank, (qf, qv) in zip(banks, ((pf, pv), (pf[rev], pv[rev]))):
+            bank.set_satellites(fi.prn)
+            if bank.n_filters == 0:
+                bank.set_filters([f"f{i}" for i in range(n_f)])
+            steps.append(bank.step(0.1 if k else 0.0, qf, qv, fi))
+        a, b = banks
+        order, spans = b._order_and_spans(pf[rev], pv[rev], fi)
+        assert order is not None and len(spans) > 1  # sorted and cut into blocks
+        assert b.pair_order(pf[rev][order], pv[rev][order], fi) is None  # in the update's order: nothing copied
+        np.testing.assert_array_equal(a.bias_m, b.bias_m)
+        np.testing.assert_array_equal(a.log_w, b.log_w)
+        for field in ("pair_error_m", "pair_cov_m2"):
+            np.testing.assert_array_equal(getattr(steps[0], field)[rev], getattr(steps[1], field), err_msg=field)
+        oa, ob = (np.lexsort((x._stored.key, x._stored_row)) for x in (a, b))
+        np.testing.assert_array_equal(a._stored_row[oa], b._stored_row[ob])
+        for field in ("mu", "cov", "log_z"):
+            np.testing.assert_array_equal(getattr(a._stored, field)[oa], getattr(b._stored, field)[ob], err_msg=field)
+
+
 def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing):
     """The stored member states in float32 (the default) against float64: the stored
     arrays take the chosen type, and the filter's corrected positions stay within

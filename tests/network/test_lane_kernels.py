@@ -62,3 +62,19 @@ def test_grouped_query_refuses_an_order_that_is_not_a_permutation(plymouth_net):
     for bad in (np.r_[np.arange(11), 0], np.arange(11), np.arange(12) - 1, np.arange(12.0)):
         with pytest.raises(IclError, match="permutation"):
             lm.nearest_grouped(x, y, group, order=bad)
+
+
+def test_the_interleaved_loop_takes_every_group_once():
+    """``prange(per * threads)`` with :func:`interleaved` covers groups ``0 .. n - 1``
+    exactly once (the rest are skipped), for more threads than groups too, and gives each
+    run of ``per`` iterations (one thread's) every ``threads``-th group."""
+    from icl_sumo.network.lane_kernels import interleaved, interleaved_span
+
+    for n in range(0, 30):
+        for threads in range(0, 6):
+            per, t = interleaved_span(n, threads)
+            got = [interleaved(jj, per, t) for jj in range(per * t)]
+            assert sorted(g for g in got if g < n) == list(range(n))
+            for run in range(t):
+                mine = [g for g in got[run * per:(run + 1) * per] if g < n]
+                assert all(g % t == run for g in mine)
