@@ -84,7 +84,7 @@ class GnssSimulator:
     ):
         self.cfg = cfg
         self.frame = frame
-        self.eph = ephemeris if ephemeris is not None else Ephemeris.from_rinex(data_file(cfg.ephemeris_file))
+        self.eph = ephemeris if ephemeris is not None else Ephemeris.from_rinex(data_file(cfg.ephemeris_file, "gnss.ephemeris_file"))
         self.t0_gps_s = utc_to_gps_s(cfg.start_utc)
         self.eph.select(self.t0_gps_s)  # fail early (DataError) if the start is not covered
         seq_c, seq_n = seed_seq.spawn(2)

@@ -31,7 +31,7 @@ from typing import Callable
 from ..settings.cache import cached_file
 from ..constants import OSM_ATTRIBUTION
 from ..errors import DataError, IclError
-from ..settings import PROJECT_ROOT, cache_dir, data_dir, file_sha256
+from ..settings import PROJECT_ROOT, cache_dir, data_dir, file_sha256, inside, plain_name
 
 NETWORK_TOML = "network.toml"
 
@@ -79,6 +79,7 @@ def sumo_version() -> str:
 
 
 def _network_spec(name: str) -> tuple[Path, dict]:
+    plain_name(name, "network name", "a network folder under networks/ (" + (", ".join(list_networks()) or "none") + ")")
     folder = networks_root() / name
     spec_path = folder / NETWORK_TOML
     if not spec_path.is_file():
@@ -98,7 +99,7 @@ def _network_spec(name: str) -> tuple[Path, dict]:
 def network_files(name: str, *, osm_path: Path | None = None) -> tuple[Path, Path, Path]:
     """``(osm_file, netccfg_file, network_toml)`` of network ``name``; errors name the fix."""
     folder, spec = _network_spec(name)
-    cfg = folder / spec["netccfg"]
+    cfg = inside(folder, spec["netccfg"], f"netccfg in {folder / NETWORK_TOML}", root_name=f"the network folder")
     if not cfg.is_file():
         raise IclError(f"netconvert configuration missing: {cfg}; fix: restore it from git")
     if osm_path is not None:
@@ -106,7 +107,8 @@ def network_files(name: str, *, osm_path: Path | None = None) -> tuple[Path, Pat
         if not osm.is_file():
             raise DataError(f"OSM file not found: {osm}; fix: pass an existing OSM file")
     else:
-        osm = data_dir() / spec["osm"]
+        osm = inside(data_dir(), spec["osm"], f"osm in {folder / NETWORK_TOML}",
+                     root_name="the data folder (ICL_SUMO_DATA)")
         if not osm.is_file():
             raise DataError(
                 f"OSM file for network '{name}' not found: {osm}; fix: set ICL_SUMO_DATA to the "

@@ -10,11 +10,13 @@ One setting each, read from the environment at call time (no global state):
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import re
 from pathlib import Path
 
-from ..errors import DataError, IclError
+from ..errors import ConfigError, DataError, IclError
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent  # icl_sumo/settings/__init__.py -> project
 
@@ -25,9 +27,57 @@ def data_dir() -> Path:
     return Path(env).expanduser().resolve() if env else (PROJECT_ROOT.parent / "shared" / "data").resolve()
 
 
-def data_file(relative: str | Path) -> Path:
-    """Path of a file inside the data folder; a clear error if it is missing."""
-    path = data_dir() / relative
+#: A name that becomes one folder or file name: no separator, no '..', nothing hidden.
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def plain_name(value: str, setting: str, what: str) -> str:
+    """``value`` unchanged if it is a plain name (1-100 letters, digits, ``.``, ``_``, ``-``,
+    starting with a letter or digit), else a one-line :class:`ConfigError` naming ``setting``:
+    a name that becomes a folder under the cache or a run folder can never point elsewhere
+    (``../x``, ``/abs``, ``a/b``)."""
+    if not isinstance(value, str) or not _PLAIN_NAME.fullmatch(value):
+        raise ConfigError(f"{setting} = {value!r} is not allowed: expected {what}, a plain name of 1-100 letters, "
+                          f"digits, '.', '_' or '-' starting with a letter or digit (no '/', no '..')")
+    return value
+
+
+def inside(root: Path, relative: str | Path, setting: str, *, root_name: str) -> Path:
+    """The path ``root / relative`` (absolute, links resolved) of a path written in a
+    setting, refused in one :class:`ConfigError` line naming ``setting`` unless it is
+    written inside ``root``. The one place where a path taken from a setting is joined to
+    the folder it belongs in (docs/faults.md, "Paths"):
+
+    - an absolute path (also ``~...``), or one with a ``..`` part, is refused as written;
+    - a symbolic link inside ``root`` is followed wherever it points: these are files the
+      tool only reads, and a folder of links to a shared copy (one file replaced) is the
+      usual way to assemble one; what the tool writes is named by plain names
+      (:func:`plain_name`), never by such a path;
+    - a loop of symbolic links is refused with its own line.
+
+    ``root_name`` names the folder in the messages (e.g. ``"the data folder (ICL_SUMO_DATA)"``).
+    The path need not exist (the caller says what is missing)."""
+    text = str(relative)
+    rel = Path(relative)
+    fix = f"give a path relative to {root_name} ({root})"
+    if rel.is_absolute() or text.startswith("~"):
+        raise ConfigError(f"{setting} = {text!r} is not allowed: it is an absolute path; {fix}")
+    if ".." in rel.parts:
+        raise ConfigError(f"{setting} = {text!r} is not allowed: '..' leads out of {root_name}; {fix}")
+    try:
+        return (Path(root) / rel).resolve(strict=False)
+    except (RuntimeError, OSError) as exc:  # RuntimeError: a symlink loop before Python 3.13
+        if isinstance(exc, OSError) and exc.errno != errno.ELOOP:
+            raise
+        raise ConfigError(f"{setting} = {text!r}: {Path(root) / rel} is a loop of symbolic links; replace the "
+                          f"link with the file") from None
+
+
+def data_file(relative: str | Path, setting: str = "a data file") -> Path:
+    """Path of a file inside the data folder (:func:`inside`: no absolute path, no ``..``);
+    a clear error if it is missing. ``setting`` names the key the path
+    came from, for the messages."""
+    path = inside(data_dir(), relative, setting, root_name="the data folder (ICL_SUMO_DATA)")
     if not path.is_file():
         raise DataError(
             f"data file not found: {path} (set ICL_SUMO_DATA to the folder that holds "

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import ConfigError, IclError
-from ..settings import data_dir
+from ..settings import data_dir, inside
 from .config import HostConfig
 from .route_match import MatchedRoute, check_on_network, match_route
 from .snapshot import Snapshot
@@ -57,7 +57,7 @@ def plan_host(config: HostConfig, net, frame, net_name: str) -> HostPlan:
     """Read, project, check and match ``config``'s trip on ``net`` (a sumolib network)
     in ``frame`` (the network's GeoFrame). One-line ConfigError / DataError on a missing
     file, an unknown trip, a start beyond the trip, or a trip off the network."""
-    path = data_dir() / config.trajectory
+    path = inside(data_dir(), config.trajectory, "host.trajectory", root_name="the data folder (ICL_SUMO_DATA)")
     track = project_trip(read_trip(path, config.trip_id), frame)
     if config.start_s > track.duration_s - MIN_REPLAY_S:
         raise ConfigError(f"host.start_s = {config.start_s:g} is beyond trip {config.trip_id}, which lasts "
@@ -117,11 +117,17 @@ class HostReplay:
         x, y, speed, heading = self.plan.track.at(trip_t_s)
         if self._state == "pending":
             route_id = f"{vid}_route"
-            ls.route.add(route_id, list(self.plan.route.edges) + list(self.plan.route.beyond))
-            ls.vehicle.add(vid, route_id, typeID=self.plan.config.vtype, depart="now", departLane="best",
-                           departSpeed=str(max(speed, 0.0)))
-            ls.vehicle.setSpeedMode(vid, 0)  # the recording, not SUMO's car-following, says how it moves
-            ls.vehicle.setLaneChangeMode(vid, 0)
+            vtype = self.plan.config.vtype
+            try:
+                ls.route.add(route_id, list(self.plan.route.edges) + list(self.plan.route.beyond))
+                ls.vehicle.add(vid, route_id, typeID=vtype, depart="now", departLane="best",
+                               departSpeed=str(max(speed, 0.0)))
+                ls.vehicle.setSpeedMode(vid, 0)  # the recording, not SUMO's car-following, says how it moves
+                ls.vehicle.setLaneChangeMode(vid, 0)
+            except ls.TraCIException as exc:  # e.g. a vehicle class the route's lanes do not allow
+                self._state = "failed"
+                raise IclError(f"host.vtype = {vtype!r} cannot drive the host's route ({exc}); choose a vehicle type "
+                               f"that may use those roads, e.g. DEFAULT_VEHTYPE") from None
             self._state = "driving"
         try:
             ls.vehicle.moveToXY(vid, "", -1, x, y, angle=heading, keepRoute=1, matchThreshold=MATCH_THRESHOLD_M)
