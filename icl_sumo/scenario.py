@@ -37,6 +37,7 @@ from .config import param, shown
 from .errors import ConfigError
 from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .gnss.config import GnssConfig
+from .settings import plain_name
 from .traffic.demand import DemandConfig
 from .truth.config import HostConfig
 
@@ -57,9 +58,6 @@ class MovedKeyWarning(FutureWarning):
     """A scenario used a key that moved (:data:`MOVED_KEYS`); its value was taken over."""
 
 
-_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
-
-
 @dataclass(frozen=True)
 class MetaConfig:
     """What the scenario is."""
@@ -69,11 +67,7 @@ class MetaConfig:
 
     def __post_init__(self) -> None:
         # the name becomes a folder name under runs/: no separators, no '..', nothing hidden
-        if not _SAFE_NAME.fullmatch(self.name):
-            raise ConfigError(
-                f"scenario.name = {shown(self.name)} is not allowed: expected 1-100 letters, digits, '.', '_' or '-', "
-                f"starting with a letter or digit (it names the run folder under runs/)"
-            )
+        plain_name(self.name, "scenario.name", "the run folder's name under runs/")
 
 
 @dataclass(frozen=True)
@@ -82,6 +76,10 @@ class NetworkConfig:
 
     name: str = param("annarbor", doc="network folder under networks/ (annarbor, plymouth)")
     ground_height_m: float = param(230.0, lo=-500.0, hi=9000.0, doc="ellipsoidal height of the ground")
+
+    def __post_init__(self) -> None:
+        # the name is a folder under networks/ and a cache entry's name: never a path elsewhere
+        plain_name(self.name, "network.name", "a network folder under networks/")
 
 
 @dataclass(frozen=True)
@@ -100,6 +98,9 @@ class SumoConfig:
     def __post_init__(self) -> None:
         # numbers are passed on as their text (str(a)); one too long to write out is no argument
         for i, a in enumerate(self.extra_args):
+            if not isinstance(a, (str, int, float)) or isinstance(a, bool):
+                raise ConfigError(f"sumo.extra_args[{i}] = {_toml_text(a)[:120]} is not allowed: expected SUMO "
+                                  f"command-line arguments as strings or numbers, e.g. [\"--max-depart-delay\", \"60\"]")
             if isinstance(a, int) and not isinstance(a, bool) and a.bit_length() > 333:
                 raise ConfigError(f"sumo.extra_args[{i}] = {shown(a)} is not allowed: expected SUMO command-line "
                                   f"arguments, e.g. [\"--max-depart-delay\", \"60\"]")
@@ -186,9 +187,27 @@ def _describe_allowed(f: dataclasses.Field, typ: Any) -> str:
     return name
 
 
+def _toml_text(value: Any) -> str:
+    """A list or table value as a user wrote it (TOML inline: ``["raw"]``, ``{a = 1}``),
+    for messages; other values as :func:`shown` gives them."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml_text(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, bool):
+        return str(value).lower()
+    return shown(value)
+
+
 def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
     meta = f.metadata
     allowed = _describe_allowed(f, typ)
+    if isinstance(value, (list, tuple, dict)):  # a list or table where one value belongs
+        what = "a list" if isinstance(value, (list, tuple)) else "a table"
+        raise ConfigError(f"{key} = {_toml_text(value)[:120]} is not allowed: {what} where {allowed} belongs; "
+                          f"give one value")
     if typ is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{key} = {shown(value)} is not allowed: expected true or false")
@@ -242,8 +261,6 @@ def _check_value(key: str, value: Any, f: dataclasses.Field, hints: Mapping[str,
         args = typing.get_args(typ)
         elem = args[0] if args else _element_type(f.default)
         if elem is None or elem is Ellipsis:
-            return tuple(value)
-        if elem is float and any(isinstance(v, (list, tuple)) for v in value):
             return tuple(value)
         return tuple(_check_scalar(f"{key}[{i}]", v, elem, f) for i, v in enumerate(value))
     return _check_scalar(key, value, typ, f)
@@ -321,6 +338,22 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), value
 
 
+def _leaves(keys: list[str], value: Any, text: str) -> list[tuple[list[str], Any]]:
+    """An override as ``(keys, value)`` leaves: a table (``--set 'sumo={duration_s=5}'``)
+    is merged key by key into the section it names, as ``--set sumo.duration_s=5`` would
+    be, never put in the section's place (which would reset every key it does not list to
+    its default); an empty table, which would change nothing, is refused."""
+    if not isinstance(value, dict):
+        return [(keys, value)]
+    if not value:
+        raise ConfigError(f"--set {shown(text)} sets no key; a section is merged key by key, never replaced: write "
+                          f"--set {'.'.join(keys)}.KEY=VALUE for each key to change")
+    out = []
+    for k, v in value.items():
+        out.extend(_leaves([*keys, k], v, text))
+    return out
+
+
 def _merge(data: dict, path: list[str], value: Any) -> None:
     node = data
     for part in path[:-1]:
@@ -371,8 +404,7 @@ def _apply_overrides(data: dict, overrides, moves: list[_Move]) -> list[_Move]:
     override of a moved key goes to its new key. ``moves``: the data's own moves, marked
     here when an override replaces their value; returned with the overrides' moves added."""
     moves = list(moves)
-    for text in overrides:
-        keys, value = _parse_override(text)
+    for keys, value in (kv for text in overrides for kv in _leaves(*_parse_override(text), text)):
         dotted = ".".join(keys)
         move = None
         if dotted in MOVED_KEYS:
@@ -447,7 +479,7 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     """Read a scenario folder or file, apply ``section.key=value`` overrides, validate."""
     file = resolve_scenario_path(path)
     try:
-        text = file.read_bytes().decode("utf-8")
+        text = file.read_bytes().decode("utf-8-sig")  # a BOM (some editors write one) is no TOML error
     except OSError as exc:
         raise ConfigError(f"cannot read {file}: {exc.strerror or exc}; check the file and its permissions") from exc
     except UnicodeDecodeError as exc:
