@@ -59,9 +59,10 @@ import numpy as np
 import pandas as pd
 
 from ..errors import ConfigError, IclError
+from ..settings.files import read_json, read_table, read_toml
 from ..report.summary import neighbours_within
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
-from .sweep import RunsFailed, SweepPoint, _column, _is_complete, _point_overrides, check_scheduler, grid_points, \
+from .sweep import RunsFailed, SweepPoint, _column, _is_complete, _point_overrides, LOCK_FILE, folder_lock, run_summary, check_scheduler, grid_points, \
     parse_ints, seed_intervals, stats_markdown, sweep
 
 #: Marks a study folder.
@@ -188,7 +189,7 @@ def load_study(path: str | Path, *, seeds: Sequence[int] | None = None, duration
 
     file = resolve_study_path(path)
     try:
-        text = file.read_text(encoding="utf-8")
+        text = file.read_bytes().decode("utf-8-sig")  # a BOM (some editors write one) is no TOML error
         data = tomllib.loads(text)
     except UnicodeDecodeError:
         raise ConfigError(f"{file}: not a UTF-8 text file; a study is a TOML file (see studies/ring4.toml)") from None
@@ -306,7 +307,7 @@ def check_study_dir(out: Path, study: Study) -> None:
                            f"{marker} to adopt the folder") from None
         if found != study.name:
             raise IclError(f"--out {out} holds study {found!r}, not {study.name!r}; choose another --out")
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+    elif out.exists() and (not out.is_dir() or any(p.name != LOCK_FILE for p in out.iterdir())):
         raise IclError(f"--out {out} exists and is not a study folder (no {STUDY_MARKER}); give a new folder")
 
 
@@ -329,6 +330,15 @@ def run_study(study: Study, out: Path, *, workers: int = 2, scheduler: str | Non
         arm_sweep(arm, check_only=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise write_error(out, exc) from exc
+    with folder_lock(out, "study"):  # a second study into this folder refuses (each arm's sweep locks its own)
+        return _run_study_locked(study, out, arm_sweep)
+
+
+def _run_study_locked(study: Study, out: Path, arm_sweep) -> str:
+    """The part of :func:`run_study` that writes, with the study folder locked."""
+    try:
         atomic_write_json(out / STUDY_MARKER, {
             "name": study.name, "description": study.description, "study_file": str(study.path),
             "scenario": str(study.scenario), "seeds": list(study.seeds), "overrides": list(study.overrides),
@@ -407,7 +417,7 @@ def run_statistics(run_dir: Path, host: str | None, metrics: Sequence[str] = RUN
     start-up and the figures; it counts whatever else shared the machine, so a study that
     weighs it runs one worker at a time) and the run's peak memory [MB] (NaN where the
     manifest's is not the run's own, ``peak_rss_scope``)."""
-    manifest = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
+    manifest = read_json(run_dir / "manifest.json", "the run's manifest")
     row: dict = {}
     if "wall_per_sim_s" in metrics:
         wall, sim = manifest.get("measured_wall_s"), manifest.get("simulated_s")
@@ -420,9 +430,11 @@ def run_statistics(run_dir: Path, host: str | None, metrics: Sequence[str] = RUN
     d = manifest.get("dsrc", {})
     att, dlv = d.get("packets_attempted"), d.get("packets_delivered")
     row["loss_share"] = round(1.0 - dlv / att, 4) if att else np.nan
-    cfg = tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8")).get("dsrc", {})
-    table = pd.read_csv(run_dir / "vehicles.csv", usecols=["t_s", "vehicle_id", "x_m", "y_m"],
-                        dtype={"vehicle_id": str})
+    cfg = read_toml(run_dir / "config.toml", "the run's settings").get("dsrc", {})
+    cfg = cfg if isinstance(cfg, dict) else {}
+    cols = ("t_s", "vehicle_id", "x_m", "y_m")
+    table = read_table(run_dir / "vehicles.csv", "the run's table", columns=cols, numeric=("t_s", "x_m", "y_m"),
+                       usecols=cols, dtype={"vehicle_id": str})
     row["connected_mean"] = round(float(table.groupby("t_s").size().mean()), 2) if len(table) else np.nan
     if host is not None:
         ranges = (cfg.get("effective_range_m", np.nan), cfg.get("max_range_m", np.nan))
@@ -441,7 +453,7 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
             run_dir = out / arm.name / pt.name
             if not _is_complete(run_dir):
                 continue
-            s = pd.read_csv(run_dir / "summary.csv", dtype={"vehicle_id": str})
+            s = run_summary(run_dir)
             t = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
             if study.host is not None:
                 t = t.merge(_host_row(s, study.host), on="mechanism", how="left")

@@ -296,7 +296,10 @@ class Ephemeris(_OrbitSource):
         if "sqrtA" not in ds:
             raise DataError(f"{path} has no GPS ephemeris records (give a GPS RINEX navigation file)")
         sv = np.asarray(ds["sv"].values).astype(str)
-        gps_cols = np.array([s.startswith("G") for s in sv])
+        gps_cols = np.array([s.startswith("G") for s in sv], dtype=bool)
+        if not gps_cols.any() or ds["time"].size == 0:
+            raise DataError(f"{path} holds no GPS ephemeris record (a header only, or other systems' records); give "
+                            f"a GPS RINEX navigation file with its records")
         toc = gps_datetime_to_s(ds["time"].values)  # [T]
         sqrt_a = ds["sqrtA"].values[:, gps_cols]
         ti, si = np.nonzero(np.isfinite(sqrt_a))

@@ -23,8 +23,9 @@ from pathlib import Path
 import pandas as pd
 
 from ..constants import OSM_ATTRIBUTION
-from ..errors import IclError
+from ..errors import DataError, IclError
 from ..settings import umask
+from ..settings.files import read_json, read_table
 
 #: Marker file of each folder kind, in the order they are looked for.
 MARKERS = {"study": "study.json", "sweep": "sweep.json", "run": "manifest.json"}
@@ -151,9 +152,13 @@ def render_page(title: str, subtitle: str, sections: list[str]) -> str:
 
 def run_sections(folder: Path) -> list[str]:
     """Sections of a run's report: status, summary, map, figures, channel, settings, versions."""
-    manifest = _read_json(folder / "manifest.json")
+    manifest, odd = _manifest_shape(_read_json(folder / "manifest.json"))
     summary = _read_csv(folder / "summary.csv")
+    if summary is not None and not {"vehicle_id", "mechanism"} <= set(summary.columns):
+        summary = None  # some other table: reported as unreadable
     out = [_status_html(manifest), _run_facts_html(manifest)]
+    if odd:
+        out.insert(1, f"<div class=\"status bad\">manifest.json is damaged: {_e('; '.join(odd))}</div>")
     out.append(_section("Overall summary per mechanism",
                         _overall_html(summary, present=(folder / "summary.csv").is_file())))
     png, map_note = make_error_map(folder, summary)
@@ -171,6 +176,25 @@ def run_sections(folder: Path) -> list[str]:
         out.append(_section("Replaying the traffic", "".join(
             f"<h3>{_e(k)}</h3><pre>{_e(str(v))}</pre>" for k, v in commands.items())))
     return out
+
+
+#: the types of the manifest's entries that the report reads (others are shown as written)
+_MANIFEST_TYPES = {"status": str, "dsrc": dict, "filters": dict, "component_seeds": dict, "versions": dict,
+                   "time_share": dict, "host": dict, "ephemeris_notes": list, "warnings": list}
+
+
+def _manifest_shape(manifest: dict) -> tuple[dict, list[str]]:
+    """The manifest without the entries of another type than the report reads
+    (:data:`_MANIFEST_TYPES`), and one note per entry left out: a hand-edited or foreign
+    manifest gives a report that says what is wrong, not a traceback."""
+    clean, odd = {}, []
+    for key, value in manifest.items():
+        want = _MANIFEST_TYPES.get(key)
+        if want is not None and not isinstance(value, want):
+            odd.append(f"{key} is {type(value).__name__} {str(value)[:40]!r}, not a {want.__name__}; left out")
+            continue
+        clean[key] = value
+    return clean, odd
 
 
 def _status_html(manifest: dict) -> str:
@@ -238,10 +262,13 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
         return None, "No error map: the run has no summary.csv or vehicles.csv."
     mechanisms = map_mechanisms(summary)
     cols = ["vehicle_id", "x_m", "y_m"] + [f"{m}_err_m" for m in mechanisms]
+    if not mechanisms:
+        return None, "No error map: summary.csv names no mechanism with an RMSE."
     try:
-        table = pd.read_csv(folder / "vehicles.csv", usecols=cols, dtype={"vehicle_id": str})
-    except (ValueError, OSError, pd.errors.ParserError) as exc:
-        return None, f"No error map: vehicles.csv cannot be read ({exc})."
+        table = read_table(folder / "vehicles.csv", "vehicles.csv", columns=cols, usecols=cols,
+                           numeric=[c for c in cols if c != "vehicle_id"], dtype={"vehicle_id": str})
+    except DataError as exc:
+        return None, f"No error map: {exc}."
     if table.empty:
         return None, "No error map: vehicles.csv has no rows."
     lanes, note = _network_lanes(folder)
@@ -256,7 +283,10 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
 
 def map_mechanisms(summary: pd.DataFrame) -> list[str]:
     """``raw`` and the other mechanism of lowest overall RMSE (only those present)."""
+    if not {"vehicle_id", "mechanism", "rmse_m"} <= set(summary.columns):
+        return []  # a summary of another shape: no map (the report says so)
     overall = summary[summary["vehicle_id"].astype(str) == "ALL"].set_index("mechanism")["rmse_m"]
+    overall = pd.to_numeric(overall, errors="coerce")
     others = overall.drop("raw", errors="ignore").dropna()
     out = ["raw"] if "raw" in overall.index else []
     if not others.empty:
@@ -510,13 +540,14 @@ def _read_text(path: Path) -> str:
 
 
 def _read_json(path: Path, required: bool = True) -> dict:
+    """The JSON table of ``path``; one line naming it when it is missing or not a table
+    (``required``), or ``{}`` (the report says what is missing)."""
     try:
-        data = json.loads(_read_text(path))
-        return data if isinstance(data, dict) else {}
-    except (OSError, ValueError) as exc:
+        return read_json(path)
+    except DataError as exc:
         if not required:
             return {}
-        raise IclError(f"cannot read {path}: {exc}; give a folder whose {path.name} was fully written") from None
+        raise IclError(f"{exc}; give a folder whose {path.name} was fully written") from None
 
 
 def _read_csv(path: Path) -> pd.DataFrame | None:

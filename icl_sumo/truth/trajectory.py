@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..settings.files import read_table
 from ..errors import ConfigError, DataError
 from ..network.geo import GeoFrame
 
@@ -54,16 +55,14 @@ def read_trip(path: str | Path, trip_id: int, *, setting: str = "host.trajectory
     if not path.is_file():
         raise ConfigError(f"{setting}: file not found: {path} (give a path relative to the data folder; set "
                         f"ICL_SUMO_DATA to the folder that holds spmd/, default ../shared/data)")
-    try:
-        table = pd.read_csv(path, usecols=lambda c: c in BSM_COLUMNS)
-    except (OSError, ValueError, pd.errors.ParserError) as exc:
-        raise DataError(f"{setting}: cannot read {path} as a BSM CSV ({type(exc).__name__}: {exc})") from exc
-    missing = [c for c in BSM_COLUMNS if c not in table.columns]
-    if missing:
-        raise DataError(f"{setting}: {path} lacks the BSM column(s) {', '.join(missing)} (expected {', '.join(BSM_COLUMNS)})")
+    try:  # every BSM column present and numeric (a cell of text is named with its row)
+        table = read_table(path, f"{setting}: the BSM CSV", columns=BSM_COLUMNS, numeric=BSM_COLUMNS,
+                           usecols=BSM_COLUMNS)
+    except DataError as exc:
+        raise DataError(f"{exc} (expected the columns {', '.join(BSM_COLUMNS)} of numbers)") from None
     trips = table[table["FileId"] == trip_id]
     if trips.empty:
-        ids = ", ".join(str(int(v)) for v in sorted(table["FileId"].unique()))
+        ids = ", ".join(str(int(v)) for v in sorted(table["FileId"].dropna().unique())) or "none"
         raise ConfigError(f"host.trip_id = {trip_id} is not a trip of {path.name}; its trips (FileId) are: {ids}")
     # unusable messages first, so that a damaged duplicate cannot stand in for a good one
     trips = trips.dropna(subset=list(BSM_COLUMNS))
