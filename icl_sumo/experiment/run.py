@@ -62,7 +62,8 @@ from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
 from ..report.summary import format_overall, summarize_file
 from ..scenario import Scenario, scenario_to_dict
-from ..settings import data_file, file_sha256
+from ..settings import data_file, file_sha256, inside
+from ..settings.files import read_json
 from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
 from ..traffic.sumo import SumoSession, sumo_command
@@ -134,9 +135,11 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
     """
     seeds = RunSeeds.from_root(scenario.seed)
     gnss_steps_per_epoch(scenario)
+    check_measures(scenario)
     scenario_routes = None
     if scenario.sumo.routes:
-        scenario_routes = Path(scenario.folder) / scenario.sumo.routes
+        scenario_routes = inside(Path(scenario.folder), scenario.sumo.routes, "sumo.routes",
+                                 root_name="the scenario folder")
         if not scenario_routes.is_file():
             raise IclError(f"sumo.routes = {scenario.sumo.routes!r}: file {scenario_routes} not found (give a path relative to the scenario folder)")
         if "," in str(scenario_routes.resolve()):
@@ -145,7 +148,7 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
     net_path = ensure_network(scenario.network.name, log=log)
     frame = GeoFrame.from_net_file(net_path, scenario.network.ground_height_m)
     host = _plan_host(scenario, net_path, frame)
-    eph_path = data_file(scenario.gnss.ephemeris_file)
+    eph_path = data_file(scenario.gnss.ephemeris_file, "gnss.ephemeris_file")
     ephemeris = Ephemeris.from_rinex(eph_path)
     check_satellites(scenario, ephemeris, frame)
     routes: list[Path] = []
@@ -177,6 +180,20 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
     return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
                      tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris, provenance,
                      tuple(ephemeris.flag_notes()), host)
+
+
+def check_measures(scenario: Scenario) -> None:
+    """ConfigError (one line, before anything is built or written) for a run that could
+    not measure anything: a measured period shorter than one SUMO step, or no vehicle that
+    can be connected (penetration 0 without a host, which is always connected). A run that
+    still records no row (no connected vehicle ever on the network) ends ``empty``."""
+    steps = int(round(scenario.sumo.duration_s / scenario.sumo.step_length_s))
+    if steps < 1:
+        raise ConfigError(f"sumo.duration_s = {scenario.sumo.duration_s:g} measures nothing: it is shorter than one SUMO "
+                          f"step (sumo.step_length_s = {scenario.sumo.step_length_s:g}); give a longer --duration")
+    if scenario.traffic.penetration == 0.0 and not scenario.host.enabled:
+        raise ConfigError("traffic.penetration = 0 connects no vehicle, so the run would measure nothing; give a rate "
+                          "above 0 (--penetration), or a [host], which is always connected")
 
 
 def _plan_host(scenario: Scenario, net_path: Path, frame: GeoFrame) -> HostPlan | None:
@@ -449,7 +466,13 @@ def _close_run(out, created, scenario, inputs, manifest, reserve, outcome, stats
             raise outcome
         manifest["wall_s"] = round(time.perf_counter() - wall0, 3)
         manifest.update(stats)
-        if outcome is None:
+        if outcome is None and stats.get("rows", 0) == 0:
+            status = "empty"  # ran to its end but no connected vehicle was ever recorded
+            error = IclError(f"the run recorded nothing: no connected vehicle in its {stats.get('simulated_s', 0):g} s "
+                             f"(traffic.penetration = {scenario.traffic.penetration:g}, at most "
+                             f"{stats.get('peak_vehicles', 0)} vehicle(s) on the network); {out} keeps its manifest "
+                             f"(status empty); raise traffic.penetration, sumo.duration_s or the demand")
+        elif outcome is None:
             status = "complete"
         elif isinstance(outcome, KeyboardInterrupt):
             status = "interrupted"
@@ -457,7 +480,7 @@ def _close_run(out, created, scenario, inputs, manifest, reserve, outcome, stats
             log("interrupted: the results written so far are kept and flagged as incomplete")
         else:
             status, error = "failed", outcome
-        if status != "failed" and vehicles.exists() and vehicles.stat().st_size > 0:
+        if status not in ("failed", "empty") and vehicles.exists() and vehicles.stat().st_size > 0:
             try:
                 summary = _finish(out, scenario, log, inputs.frame, manifest)
                 if scenario.output.figures and not summary.empty:
@@ -474,7 +497,7 @@ def _close_run(out, created, scenario, inputs, manifest, reserve, outcome, stats
                             held.pending.append(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
             except Exception as exc:  # noqa: BLE001 - a full disk (or a bug) still ends in a final manifest
                 status, error = "failed", exc
-        if held.pending and status != "failed":
+        if held.pending and status not in ("failed", "empty"):
             if status == "complete":
                 manifest["signal"] = held.name()
             status = "interrupted"
@@ -495,7 +518,40 @@ def _close_run(out, created, scenario, inputs, manifest, reserve, outcome, stats
         raise KeyboardInterrupt
     if isinstance(error, OSError) and error.errno in _DISK_ERRNOS:
         raise write_error(out, error) from error
+    if status == "empty" and held.pending:  # a Ctrl-C during the closing: still an interruption
+        held.redeliver()
     raise error
+
+
+def close_abandoned_run(run_dir: Path, signal: str, why: str) -> bool:
+    """Close a run folder whose process was stopped before it could close it itself (a
+    sweep's worker stopped with the sweep): if its manifest still says ``running``, cut
+    ``vehicles.csv`` back to its last whole line, write the summary of what it recorded,
+    remove the run's temporary files and mark the manifest ``interrupted`` with
+    ``signal`` and ``why``. Returns whether it closed the run (False: not a run left
+    ``running``). Called only once the run's process has ended."""
+    run_dir = Path(run_dir)
+    try:
+        manifest = read_json(run_dir / "manifest.json", "the run's manifest")
+    except DataError:
+        return False
+    if manifest.get("status") != "running":
+        return False
+    vehicles = run_dir / "vehicles.csv"
+    if vehicles.is_file():
+        with open(vehicles, "rb+") as f:  # a block cut short by the stop: back to the last whole line
+            data = f.read()
+            f.truncate(data.rfind(b"\n") + 1)
+    for tmp in [*run_dir.glob(".*.tmp"), run_dir / SpaceReserve.NAME]:
+        tmp.unlink(missing_ok=True)
+    manifest.update(status="interrupted", signal=signal, interrupted_by=why)
+    if _recorded(vehicles):
+        try:
+            atomic_write_csv(run_dir / "summary.csv", summarize_file(vehicles, run_dir / "agreement.csv"))
+        except (OSError, ValueError, pd.errors.ParserError) as exc:
+            manifest.setdefault("warnings", []).append(f"no summary.csv: {type(exc).__name__}: {exc}")
+    atomic_write_json(run_dir / "manifest.json", manifest)
+    return True
 
 
 def _recorded(vehicles_csv: Path) -> bool:
@@ -571,6 +627,7 @@ class LoopStats:
     dsrc: dict = dataclasses.field(default_factory=dict)
     filters: dict = dataclasses.field(default_factory=dict)  # per mechanism: recovery bursts
     host: dict = dataclasses.field(default_factory=dict)  # the replayed host (HostReplay.report)
+    unwritten: dict = dataclasses.field(default_factory=dict)  # closing parts that failed: name -> why
     #: ``[simulated s, wall s]`` of the measured period every TIMELINE_S simulated seconds
     timeline: list = dataclasses.field(default_factory=list)
     clock: StageClock = dataclasses.field(
@@ -594,11 +651,32 @@ class LoopStats:
             **({"dsrc": self.dsrc} if self.dsrc else {}),
             **({"filters": self.filters} if self.filters else {}),
             **({"host": self.host} if self.host else {}),
+            **({"unwritten": self.unwritten} if self.unwritten else {}),
         }
 
 
 def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stats: LoopStats) -> None:
-    """The measured period, in the order of the data flow (DESIGN.md); keeps ``stats`` current."""
+    """The measured period, in the order of the data flow (DESIGN.md); keeps ``stats`` current.
+
+    Its closing (the recorder's and SUMO's, ``host.csv``, ``dsrc.csv``, the manifest's
+    blocks) runs with Ctrl-C and SIGTERM held: one that arrives there is acted on after it,
+    so every interruption still writes them (or names in ``unwritten`` what it could not)."""
+    parts = build_components(scenario, inputs)  # the warm-up state is ready (run_scenario's warm_up)
+    held = HeldSignals()  # entered by the closing in _steps, left here
+    try:
+        _steps(scenario, parts, inputs.frame, out, progress, stats, held)
+    except BaseException:
+        held.__exit__()
+        raise  # already an ending (the run is interrupted or failed): a held signal adds nothing
+    held.__exit__()
+    if held.pending:
+        held.redeliver()  # acted on now: KeyboardInterrupt / Terminated, the run is interrupted
+
+
+def _steps(scenario: Scenario, parts: "RunComponents", frame: GeoFrame, out: Path, progress: bool,
+           stats: LoopStats, held: HeldSignals) -> None:
+    """The loop over the measured period's steps (:func:`_loop`), then its closing with
+    ``held`` entered."""
     cfg = scenario.sumo
     dt = cfg.step_length_s
     n_meas = int(round(cfg.duration_s / dt))
@@ -606,9 +684,8 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
     every = max(1, int(round(scenario.output.record_every_s / dt))) if scenario.output.record_every_s > 0 else 1
     every = max(per_epoch, every - every % per_epoch)  # record only at GNSS epochs
     tick = max(1, int(round(TIMELINE_S / dt)))
-    parts = build_components(scenario, inputs)  # the warm-up state is ready (run_scenario's warm_up)
     clock = stats.clock
-    with parts.truth as truth, RunRecorder(out, scenario.estimation.mechanisms, inputs.frame) as rec:
+    with parts.truth as truth, RunRecorder(out, scenario.estimation.mechanisms, frame) as rec:
         bar = Progress(cfg.duration_s, progress, "run")
         t_wall = time.perf_counter()
         try:
@@ -656,14 +733,35 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
                 if (k + 1) % tick == 0:
                     stats.timeline.append([round(stats.simulated_s, 3), round(time.perf_counter() - t_wall, 3)])
         finally:
+            # from here to the end of the run's files, a Ctrl-C or SIGTERM waits (it would cut
+            # dsrc.csv or the manifest's blocks short); it is acted on once they are written
+            held.__enter__()
             stats.measured_wall_s = time.perf_counter() - t_wall
             bar.close()
-            if isinstance(parts.truth, HostReplay):  # where SUMO put the host against its recording
-                atomic_write_csv(out / "host.csv", parts.truth.table())
-                stats.host = parts.truth.report()
+            _closing_part(stats, "host.csv", lambda: _host_outputs(parts.truth, out, stats))
             if parts.estimators is not None:
-                stats.filters = parts.estimators.diagnostics()
-                stats.dsrc = _channel_report(scenario, parts.channel, out, max(stats.n_sats, 4))
+                _closing_part(stats, "filters", lambda: setattr(stats, "filters", parts.estimators.diagnostics()))
+                _closing_part(stats, "dsrc.csv", lambda: setattr(
+                    stats, "dsrc", _channel_report(scenario, parts.channel, out, max(stats.n_sats, 4))))
+
+
+def _host_outputs(truth, out: Path, stats: "LoopStats") -> None:
+    """``host.csv`` and the manifest's host block, where SUMO put the host against its recording."""
+    if isinstance(truth, HostReplay):
+        atomic_write_csv(out / "host.csv", truth.table())
+        stats.host = truth.report()
+
+
+def _closing_part(stats: "LoopStats", name: str, write: Callable[[], None]) -> None:
+    """One part of the loop's closing (``host.csv``, ``dsrc.csv``, the filters' figures):
+    a part that fails is named in the manifest's ``unwritten`` and the others are still
+    made; a full disk is raised (the run fails, naming it)."""
+    try:
+        write()
+    except Exception as exc:  # noqa: BLE001 - said in the manifest, the other parts still written
+        stats.unwritten[name] = _one_line(exc, Path("."))
+        if isinstance(exc, OSError) and exc.errno in _DISK_ERRNOS:
+            raise
 
 
 def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats: int) -> dict:

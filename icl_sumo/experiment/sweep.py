@@ -22,6 +22,8 @@ penetration rate (mean and spread over seeds; dashed: the paired panel).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import itertools
 import json
@@ -30,14 +32,16 @@ import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 import tomli_w
 
-from ..errors import ConfigError, IclError
+from ..errors import ConfigError, DataError, IclError
 from ..scenario import Scenario, load_scenario, scenario_to_dict
+from ..settings.files import read_header, read_json, read_table
+from .interrupts import HeldSignals, signal_name
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
 from ..report.summary import ERR_SUFFIX, error_columns, stats
 
@@ -204,10 +208,86 @@ def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint
     return str(run_scenario(sc, Path(out_dir), progress=False, log=lambda _msg: None))
 
 
-def _is_complete(run_dir: Path) -> bool:
+def run_summary(run_dir: Path) -> pd.DataFrame:
+    """A complete run's ``summary.csv`` (vehicle ids as text); DataError (one line naming
+    the file) when its manifest does not say ``complete`` or the summary is missing,
+    damaged or lacks its overall rows."""
+    manifest = read_json(run_dir / "manifest.json", "the run's manifest")
+    if manifest.get("status") != "complete":
+        raise DataError(f"{run_dir} is not complete (status {manifest.get('status')!r})")
+    table = read_table(run_dir / "summary.csv", "the run's summary", columns=("vehicle_id", "mechanism"),
+                       numeric=("rmse_m", "mean_m", "p95_m"), dtype={"vehicle_id": str}, allow_empty=False)
+    if not (table["vehicle_id"] == "ALL").any():
+        raise DataError(f"the run's summary {run_dir / 'summary.csv'} has no overall (vehicle_id ALL) rows")
+    return table
+
+
+def complete_problem(run_dir: Path) -> str | None:
+    """None if ``run_dir`` is a complete run with a readable summary; else why not (a run
+    whose manifest says ``complete`` but whose summary is lost or damaged is run again)."""
     try:
-        return json.loads((run_dir / "manifest.json").read_text())["status"] == "complete"
-    except (OSError, ValueError, KeyError):
+        run_summary(run_dir)
+    except DataError as exc:
+        return str(exc)
+    return None
+
+
+def _run_point_quietly(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str,
+                       threads: int | None = None) -> tuple[str, str]:
+    """:func:`_run_point` in a dask worker: ``("ok", folder)``, or ``("error", line)`` for
+    a user error, returned rather than raised so that the worker does not log its
+    traceback ("Compute Failed"); the sweep reports the one line."""
+    import threading
+
+    from tqdm import tqdm
+
+    # tqdm's default lock is a multiprocessing one (a named semaphore); a worker stopped with
+    # its sweep would leave it behind ("leaked semaphore objects"): one thread lock suffices here
+    tqdm.set_lock(threading.RLock())
+    try:
+        return "ok", _run_point(scenario_path, overrides, point, out_dir, threads)
+    except IclError as exc:
+        return "error", str(exc)
+
+
+#: Held (``fcntl.flock``) in a sweep or study folder while it runs; a second process refuses.
+LOCK_FILE = ".lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path, what: str) -> Iterator[None]:
+    """Hold ``folder``'s lock (:data:`LOCK_FILE`, which holds the holder's process id) for
+    the block; IclError (one line) if another process holds it. The kernel releases it
+    when the process ends, however it ends, so a killed sweep leaves no stale lock."""
+    path = Path(folder) / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise write_error(path, exc) from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+        os.close(fd)
+        raise IclError(f"{folder} is in use: another {what} (process {holder}) is running into it; wait for it to "
+                       f"end, or choose another --out") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _is_complete(run_dir: Path) -> bool:
+    return complete_problem(run_dir) is None
+
+
+def _said_complete(run_dir: Path) -> bool:
+    """Whether the run's manifest says ``complete`` (whatever its summary)."""
+    try:
+        return read_json(run_dir / "manifest.json").get("status") == "complete"
+    except DataError:
         return False
 
 
@@ -221,7 +301,7 @@ def _move_aside(run_dir: Path) -> None:
 #: Marks a sweep folder (the grid and the settings it was started with).
 SWEEP_MARKER = "sweep.json"
 _SWEEP_ENTRY = re.compile(r"([^/]+_seed\d+(\.unfinished-\d+)?|sweep_summary\.csv|sweep_paired\.csv|sweep_rmse\.png"
-                          r"|sweep_stats\.csv|sweep_stats\.md|sweep_ci\.png|sweep\.json|\..*\.tmp)")
+                          r"|sweep_stats\.csv|sweep_stats\.md|sweep_ci\.png|sweep\.json|\.lock|\..*\.tmp)")
 
 
 def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -332,10 +412,12 @@ def sweep(
               for pt in points}
     out_dir = Path(out_dir)
     check_sweep_dir(out_dir)
-    todo, differ = [], []
+    todo, differ, damaged = [], [], []
     for pt in points:
         run_dir = out_dir / pt.name
-        if _is_complete(run_dir):
+        if _said_complete(run_dir) and (problem := complete_problem(run_dir)) is not None:
+            damaged.append(f"{pt.name}: {problem}")
+        elif _is_complete(run_dir):
             diff = settings_diff(run_dir, wanted[pt.name])
             if diff:
                 differ.append((pt, diff))
@@ -354,6 +436,20 @@ def sweep(
         return None
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise write_error(out_dir, exc) from exc
+    with folder_lock(out_dir, "sweep"):
+        return _sweep_locked(scenario_path, penetrations, seeds, out_dir, axes, points, todo, damaged, overrides,
+                             workers, scheduler, progress, log, desc)
+
+
+def _sweep_locked(scenario_path, penetrations, seeds, out_dir: Path, axes, points, todo, damaged, overrides,
+                  workers, scheduler, progress, log, desc) -> pd.DataFrame:
+    """The part of :func:`sweep` that writes, with the sweep folder locked: the marker,
+    unfinished runs set aside, the runs, the tables. An interruption (Ctrl-C, SIGTERM)
+    stops the workers, then closes every run they left ``running`` as ``interrupted``."""
+    todo = [pt for pt in todo if not _is_complete(out_dir / pt.name)]  # completed meanwhile by a sweep now ended
+    try:
         atomic_write_json(out_dir / SWEEP_MARKER, {"scenario": str(scenario_path), "overrides": list(overrides),
                                                    "penetrations": [float(p) for p in penetrations],
                                                    "grid": {k: v for k, v in axes}, "seeds": [int(s) for s in seeds]})
@@ -362,6 +458,8 @@ def sweep(
                 _move_aside(out_dir / pt.name)
     except OSError as exc:
         raise write_error(out_dir, exc) from exc
+    for line in damaged:
+        log(f"note: {line}; it is set aside and run again")
     if len(todo) < len(points):
         log(f"{len(points) - len(todo)} of {len(points)} runs already complete; running {len(todo)}")
 
@@ -379,6 +477,16 @@ def sweep(
                 except IclError as exc:
                     failures.append(f"{pt.name}: {exc}")
                 bar.update(1)
+    except KeyboardInterrupt as exc:  # the workers are stopped (_run_dask's finally): close what they left
+        from .run import close_abandoned_run
+
+        with HeldSignals():
+            closed = [pt.name for pt in todo if close_abandoned_run(out_dir / pt.name, signal_name(exc),
+                                                                     "the sweep was stopped")]
+        if closed:
+            log(f"interrupted: {len(closed)} run(s) stopped and marked interrupted ({', '.join(closed[:5])}"
+                f"{', ...' if len(closed) > 5 else ''}); re-run the sweep to finish them")
+        raise
     finally:
         bar.close()
     table = collect(out_dir, points)
@@ -437,6 +545,24 @@ def check_scheduler(scheduler: str) -> None:
     connect(scheduler).close()
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored inside (main thread only), the handler from before restored after;
+    a Ctrl-C that came meanwhile is lost, which only delays the interruption until the
+    cluster has started."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, failures) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -446,19 +572,25 @@ def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, 
         client = connect(scheduler)
     else:
         threads = max(1, (os.cpu_count() or 1) // max(int(workers), 1))
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+        # the worker processes start with Ctrl-C ignored (they inherit it): a Ctrl-C to the
+        # terminal's process group reaches this process alone, which stops them in order
+        # (closing the cluster) instead of each dying with a traceback of its own
+        with _sigint_ignored():
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     try:
         futures = {
-            client.submit(_run_point, str(scenario_path), overrides, pt, str(out_dir / pt.name), threads,
+            client.submit(_run_point_quietly, str(scenario_path), overrides, pt, str(out_dir / pt.name), threads,
                           key=f"icl-{out_dir.name}-{pt.name}", pure=False): pt
             for pt in todo
         }
         for fut in as_completed(futures):
             pt = futures[fut]
             try:
-                fut.result()
+                kind, text = fut.result()
+                if kind == "error":
+                    failures.append(f"{pt.name}: {text}")
             except IclError as exc:
                 failures.append(f"{pt.name}: {exc}")
             except Exception as exc:  # a worker died or the run crashed: keep the others going
@@ -477,12 +609,12 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
         run_dir = Path(out_dir) / pt.name
         if not _is_complete(run_dir):
             continue
-        s = pd.read_csv(run_dir / "summary.csv", dtype={"vehicle_id": str})
+        s = run_summary(run_dir)
         s = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
         s.insert(0, "seed", pt.seed)
         for k, v in reversed(pt.settings):
             s.insert(0, _column(k), v if not isinstance(v, (list, dict)) else json.dumps(v))
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        manifest = read_json(run_dir / "manifest.json", "the run's manifest")
         s["peak_vehicles"] = manifest.get("peak_vehicles", np.nan)
         rows.append(s)
     if not rows:
@@ -581,8 +713,10 @@ def collect_paired(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
         panel = None
         for pt in done:
             csv = Path(out_dir) / pt.name / "vehicles.csv"
-            err_cols = error_columns(pd.read_csv(csv, nrows=0).columns)
-            t = pd.read_csv(csv, usecols=["t_s", "vehicle_id", *err_cols], dtype={"vehicle_id": str})
+            err_cols = error_columns(read_header(csv, "the run's table"))
+            t = read_table(csv, "the run's table", columns=("t_s", "vehicle_id", *err_cols),
+                           numeric=("t_s", *err_cols), usecols=["t_s", "vehicle_id", *err_cols],
+                           dtype={"vehicle_id": str})
             if panel is None:
                 panel = t[["t_s", "vehicle_id"]]
             t = panel.merge(t, on=["t_s", "vehicle_id"], how="left")
