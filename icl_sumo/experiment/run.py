@@ -62,7 +62,7 @@ from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
 from ..report.summary import format_overall, summarize_file
 from ..scenario import Scenario, scenario_to_dict
-from ..settings import data_file, file_sha256, inside
+from ..settings import check_not_dangling, data_file, file_sha256, inside
 from ..settings.files import read_json
 from ..traffic.demand import ensure_routes
 from ..traffic.stationary import ensure_stationary_routes
@@ -327,6 +327,7 @@ def check_out_dir(out_dir: Path | None, scenario: Scenario) -> Path:
         while out_dir.exists():
             out_dir, k = Path(f"{base}-{k}"), k + 1
     out_dir = Path(out_dir)
+    check_not_dangling(out_dir)
     if out_dir.exists():
         if not out_dir.is_dir():
             raise IclError(f"--out {out_dir} is a file, not a folder; choose a new folder path")

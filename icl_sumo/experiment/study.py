@@ -59,6 +59,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import ConfigError, IclError
+from ..settings import check_not_dangling
 from ..settings.files import read_json, read_table, read_toml
 from ..report.summary import neighbours_within
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
@@ -297,6 +298,7 @@ def _run_overrides(study: Study, arm: Arm, pt: SweepPoint) -> list[str]:
 def check_study_dir(out: Path, study: Study) -> None:
     """IclError unless ``out`` is new, empty, or a folder this study wrote."""
     marker = out / STUDY_MARKER
+    check_not_dangling(out)
     if out.exists() and not out.is_dir():
         raise IclError(f"--out {out} is a file, not a folder; give a new folder or this study's folder")
     if marker.exists():

@@ -40,6 +40,7 @@ import tomli_w
 
 from ..errors import ConfigError, DataError, IclError
 from ..scenario import Scenario, load_scenario, scenario_to_dict
+from ..settings import check_not_dangling
 from ..settings.files import read_header, read_json, read_table
 from .interrupts import HeldSignals, signal_name
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
@@ -348,6 +349,7 @@ def check_sweep_dir(out_dir: Path) -> None:
     """IclError unless ``out_dir`` can be a sweep folder: new (in a writable folder), empty,
     or one a sweep made; not a file, not a run folder, not some other non-empty folder."""
     out_dir = Path(out_dir)
+    check_not_dangling(out_dir)
     if out_dir.exists():
         if not out_dir.is_dir():
             raise IclError(f"--out {out_dir} is a file, not a folder; give a new folder or a sweep folder")

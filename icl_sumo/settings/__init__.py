@@ -133,3 +133,19 @@ def umask() -> int:
     except (OSError, ValueError):
         pass
     return 0o022
+
+
+def check_not_dangling(path: str | Path, option: str = "--out") -> None:
+    """IclError (one line) if ``path`` is a symbolic link that leads nowhere: a loop of
+    links, or a link to a path that does not exist (a folder made there would land at the
+    link's target, or fail late). Called before any preparation."""
+    path = Path(path)
+    if os.path.lexists(path) and not os.path.exists(path):
+        try:
+            os.stat(path)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise IclError(f"{option} {path} is a loop of symbolic links; give a real folder path") from None
+        raise IclError(f"{option} {path} is a symbolic link to {os.readlink(path)}, which does not exist; give a real "
+                       f"folder path, or make the link's target first")
+

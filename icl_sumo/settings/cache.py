@@ -59,6 +59,8 @@ def problem_of(path: Path) -> str | None:
     ``"missing"`` means the entry was never built (its folder does not exist).
     """
     path = Path(path)
+    if os.path.lexists(path.parent) and not path.parent.is_dir():
+        return "its folder is a file or a broken link"
     if not path.parent.is_dir():
         return "missing"
     if not path.is_file():
