@@ -471,6 +471,128 @@ CASES = [
 
 
 # ----------------------------------------------------------------------------- running
+
+# ----------------------------------------------------------------------------- issue 28's cases
+HEADER_ONLY_RINEX = (
+    b"     2.10           N: GPS NAV DATA                         RINEX VERSION / TYPE\n"
+    b"                                                            END OF HEADER\n")
+
+
+def _copy_network(name: str):
+    """A copy of networks/plymouth at ``{tmp}/<name>`` (a network folder outside networks/)."""
+    def setup(ctx: Ctx) -> None:
+        shutil.copytree(PROJECT_ROOT / "networks" / "plymouth", ctx.tmp / name)
+    return setup
+
+
+def _nothing_built_outside(name: str):
+    def check(ctx: Ctx) -> None:
+        assert not list(ctx.tmp.glob(f"{name}*.net.xml")) and not (ctx.tmp / f"{name}.net.xml").exists()
+        assert not [p for p in (ctx.cache / "networks").iterdir() if name in p.name]
+    return check
+
+
+def _out_loop(ctx: Ctx) -> None:
+    (ctx.tmp / "loopA").symlink_to(ctx.tmp / "loopB")
+    (ctx.tmp / "loopB").symlink_to(ctx.tmp / "loopA")
+    ctx.out = ctx.tmp / "loopA"
+
+
+def _bsm_with(column: str, value: str):
+    """A data folder whose Safety Pilot CSV has ``value`` in ``column`` of its 10th row."""
+    def setup(ctx: Ctx) -> None:
+        d = _data_copy(ctx)
+        src = data_dir() / "spmd" / "bsmp1_device1566_2trips.csv"
+        table = pd.read_csv(src, dtype=str)
+        table.loc[10, column] = value
+        (d / "spmd" / src.name).unlink()
+        table.to_csv(d / "spmd" / src.name, index=False)
+    return setup
+
+
+def _elapsed(seconds: float):
+    """A trigger: true ``seconds`` after it is first asked (after the signal before it)."""
+    start: list[float] = []
+
+    def trigger(ctx: Ctx) -> bool:
+        if not start:
+            start.append(time.time())
+        return time.time() - start[0] >= seconds
+    return trigger
+
+
+def _channel_written(ctx: Ctx) -> None:
+    manifest = json.loads((ctx.out / "manifest.json").read_text())
+    assert (ctx.out / "dsrc.csv").is_file() and "dsrc" in manifest and "unwritten" not in manifest, manifest
+
+
+def _shows(pattern: str):
+    def check(ctx: Ctx) -> None:
+        assert any(re.search(pattern, line) for line in ctx.lines), ctx.lines
+    return check
+
+
+#: the crossroad with the Safety Pilot trip as its host: the trip is read before anything else of it is checked
+HOST = RUN + ["--set", 'host.trajectory="spmd/bsmp1_device1566_2trips.csv"', "--set", "host.trip_id=1158355"]
+
+
+def _entry_replaced_by_file(ctx: Ctx) -> None:
+    folder = _entry(ctx, "networks", "plymouth.net.xml").parent
+    shutil.rmtree(folder)
+    folder.write_text("not a folder\n")
+
+CASES += [
+    # --- 11: paths from settings stay inside their folders (issue 28)
+    Case("network build of a folder outside networks/", ["network", "build", "{tmp}/evilnet"], 2,
+         r"^error: network name = '.*/evilnet' is not allowed: expected a network folder under networks/", "absent",
+         setup=_copy_network("evilnet"), check=_nothing_built_outside("evilnet")),
+    Case("network build with ../", ["network", "build", "../../../tmp/evilnet"], 2,
+         r"^error: network name = '\.\./\.\./\.\./tmp/evilnet' is not allowed", "absent"),
+    Case("network.name with ../ in a run", RUN + ["--set", 'network.name="../networks/plymouth"'], 2,
+         r"^error: network\.name = '\.\./networks/plymouth' is not allowed: expected a network folder", "absent"),
+    Case("ephemeris file outside the data folder", RUN + ["--set", 'gnss.ephemeris_file="../data/gnss/brdc2800.15n"'],
+         2, r"^error: gnss\.ephemeris_file = '\.\./data/gnss/brdc2800\.15n' is not allowed: '\.\.' leads out of the "
+         r"data folder", "absent"),
+    Case("ephemeris file as an absolute path", RUN + ["--set", 'gnss.ephemeris_file="/etc/hostname"'], 2,
+         r"^error: gnss\.ephemeris_file = '/etc/hostname' is not allowed: it is an absolute path", "absent"),
+    Case("--out a loop of symbolic links", RUN, 2, r"^error: --out .*loopA is a loop of symbolic links", "absent",
+         setup=_out_loop),
+    # --- 12: a section given as a table is merged, never a reset
+    Case("--set of a section as a table merges", ["show", CROSSROAD, "--set", "sumo={{duration_s=5.0}}"], 0,
+         r"^warmup_s = 1\.0$", "absent", check=_shows(r"^duration_s = 5\.0$"), subprocess=True),
+    Case("--set of an empty section", ["show", CROSSROAD, "--set", "stationary={{}}"], 2,
+         r"^error: --set 'stationary=\{\}' sets no key; a section is merged key by key, never replaced", "absent"),
+    Case("a nested list in a setting", RUN + ["--set", 'estimation.mechanisms=[["raw"]]'], 2,
+         r'^error: estimation\.mechanisms\[0\] = \["raw"\] is not allowed: a list where one of .* belongs', "absent"),
+    Case("scenario.toml with a UTF-8 BOM", ["show", "{tmp}/sc"], 0, r"^seed = 7$", "absent",
+         setup=_write("sc/scenario.toml", b"\xef\xbb\xbfseed = 7\n")),
+    # --- 13: runs that measure nothing
+    Case("duration 0", RUN[:-6] + ["--duration", "0", "--set", RAW], 2,
+         r"^error: sumo\.duration_s = 0 measures nothing: it is shorter than one SUMO step", "absent"),
+    Case("penetration 0 without a host", RUN + ["--penetration", "0"], 2,
+         r"^error: traffic\.penetration = 0 connects no vehicle", "absent"),
+    Case("no vehicle ever connected", RUN + ["--penetration", "0.01"], 2,
+         r"^error: the run recorded nothing: no connected vehicle in its 1 s", "empty"),
+    # --- 14: files of any shape
+    Case("RINEX file with a header only", RUN, 2, r"^error: .*brdc2800\.15n holds no GPS ephemeris record", "absent",
+         setup=_bad_data_file("gnss/brdc2800.15n", HEADER_ONLY_RINEX)),
+    Case("Safety Pilot CSV with a text GenTime", HOST, 2,
+         r"^error: host\.trajectory: the BSM CSV .*: column GenTime holds 'soon' in data row 11, not a number", "absent",
+         setup=_bsm_with("GenTime", "soon")),
+    Case("Safety Pilot CSV with a text FileId", HOST, 2,
+         r"^error: host\.trajectory: the BSM CSV .*: column FileId holds 'x' in data row 11, not a number", "absent",
+         setup=_bsm_with("FileId", "x")),
+    Case("cache entry replaced by a file", RUN, 0,
+         r"^cache: network .*plymouth\.net\.xml was corrupt \(its folder is a file or a broken link\); rebuilt$",
+         "complete", setup=lambda ctx: _entry_replaced_by_file(ctx)),
+    # --- 15: signals in the loop's closing
+    Case("three Ctrl-C 0.3 s apart", LONG[:-2], 130, r"^interrupted: the results written so far are kept",
+         "interrupted", signals=((signal.SIGINT, _vehicles_grow()), (signal.SIGINT, _elapsed(0.3)),
+                                 (signal.SIGINT, _elapsed(0.3))), check=_channel_written),
+]
+
+
+
 def _cli(ctx: Ctx, argv: list[str], **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "icl_sumo", *argv], cwd=ctx.work, env=ctx.env,
                           capture_output=True, text=True, timeout=180, **kw)
@@ -548,6 +670,10 @@ def _check_folder(ctx: Ctx, state: str) -> None:
         assert not left, left
         if state == "failed":
             assert "error" in manifest
+    elif state == "empty":  # ran, recorded nothing: the manifest says so, no summary pretends otherwise
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["status"] == "empty" and "recorded nothing" in manifest["error"], manifest
+        assert not (out / "summary.csv").exists()
     elif state == "sweep":
         assert (out / "sweep_summary.csv").exists()
     else:  # pragma: no cover

@@ -25,7 +25,7 @@ import pandas as pd
 from ..constants import OSM_ATTRIBUTION
 from ..errors import DataError, IclError
 from ..settings import umask
-from ..settings.files import read_json, read_table
+from ..settings.files import read_json, read_table, read_toml
 
 #: Marker file of each folder kind, in the order they are looked for.
 MARKERS = {"study": "study.json", "sweep": "sweep.json", "run": "manifest.json"}
@@ -269,9 +269,13 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
                            numeric=[c for c in cols if c != "vehicle_id"], dtype={"vehicle_id": str})
     except DataError as exc:
         return None, f"No error map: {exc}."
+    placed = table["x_m"].notna() & table["y_m"].notna()  # a line cut short, or a row without a position
+    dropped, table = int((~placed).sum()), table[placed]
     if table.empty:
-        return None, "No error map: vehicles.csv has no rows."
+        return None, "No error map: vehicles.csv has no rows with a position."
     lanes, note = _network_lanes(folder)
+    if dropped:
+        note = f"{note} {dropped} row(s) of vehicles.csv without a position are left out of the map.".strip()
     buf = io.BytesIO()
     plot_error_map(table, lanes, buf, mechanisms, title=f"{folder.resolve().name}: mean error by vehicle")
     try:
@@ -296,13 +300,11 @@ def map_mechanisms(summary: pd.DataFrame) -> list[str]:
 
 def _network_lanes(folder: Path):
     """The run's network lanes (config.toml ``[network] name``), or (None, why not)."""
-    import tomllib
-
     from ..network.build import ensure_network
     from ..network.info import lane_polylines
 
     try:
-        name = tomllib.loads(_read_text(folder / "config.toml"))["network"]["name"]
+        name = read_toml(folder / "config.toml", "the run's settings")["network"]["name"]
         return lane_polylines(ensure_network(str(name))), ""
     except Exception as exc:  # noqa: BLE001: any failure leaves the map without roads, never the report
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

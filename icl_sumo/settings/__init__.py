@@ -94,7 +94,11 @@ def cache_dir() -> Path:
     :class:`IclError` naming ``ICL_SUMO_CACHE``.
     """
     env = os.environ.get("ICL_SUMO_CACHE")
-    path = Path(env).expanduser().resolve() if env else PROJECT_ROOT / ".cache"
+    try:
+        path = Path(env).expanduser().resolve() if env else PROJECT_ROOT / ".cache"
+    except (RuntimeError, OSError):  # a loop of symbolic links (RuntimeError before Python 3.13)
+        raise IclError(f"the cache folder {env} (ICL_SUMO_CACHE) is a loop of symbolic links; set ICL_SUMO_CACHE to "
+                       f"a folder") from None
     where = f"the cache folder {path} (ICL_SUMO_CACHE)" if env else f"the cache folder {path} (default; set ICL_SUMO_CACHE to move it)"
     if "," in str(path):
         raise IclError(f"{where} has a comma in its path, and SUMO splits its file lists at commas; "

@@ -87,6 +87,10 @@ def cache_write_error(folder: Path, exc: OSError) -> IclError:
         free = _free_text(folder)
         return IclError(f"cache folder {folder}: no space left on the device ({why}{free}); free some space or "
                         f"set ICL_SUMO_CACHE to a folder on another disk")
+    blocker = next((p for p in (Path(folder), *Path(folder).parents) if os.path.lexists(p) and not p.is_dir()), None)
+    if blocker is not None and exc.errno in (errno.EEXIST, errno.ENOTDIR):  # a file where a cache folder belongs
+        return IclError(f"the cache holds a file where a folder belongs: {blocker}; remove it (the cache rebuilds "
+                        f"what it held) or set ICL_SUMO_CACHE to another folder")
     return IclError(f"cannot write the cache folder {folder} ({why}); set ICL_SUMO_CACHE to a writable folder")
 
 

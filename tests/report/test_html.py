@@ -195,3 +195,32 @@ def test_set_aside_attempts_are_not_counted_as_runs_and_missing_ones_are(tiny_ru
     shutil.rmtree(sweep / "alpha0.2_seed1")
     text = "".join(_check_page(write_report(sweep)).text)
     assert "1 of the grid's 2 runs have no folder" in text
+
+
+def test_a_run_of_odd_files_gives_a_report_that_says_what_is_wrong(tiny_run, tmp_path, net_cache, monkeypatch):
+    """Non-numeric positions in vehicles.csv, manifest entries of the wrong type, a
+    summary of another shape: the report is written and names each, no traceback."""
+    monkeypatch.setenv("ICL_SUMO_CACHE", str(net_cache))
+    run = _copy(tiny_run, tmp_path / "run")
+    table = (run / "vehicles.csv").read_text().splitlines()
+    head = table[0].split(",")
+    row = table[3].split(",")
+    row[head.index("x_m")] = "abc"
+    table[3] = ",".join(row)
+    (run / "vehicles.csv").write_text("\n".join(table) + "\n")
+    manifest = json.loads((run / "manifest.json").read_text())
+    (run / "manifest.json").write_text(json.dumps(manifest | {"filters": ["a", "b"], "component_seeds": 7,
+                                                               "dsrc": "lost"}))
+    text = "".join(_check_page(write_report(run, tmp_path / "r.html")).text)
+    assert "No error map" in text and "column x_m holds 'abc' in data row 3, not a number" in text
+    assert "manifest.json is damaged" in text and "filters is list" in text and "component_seeds is int" in text
+    (run / "summary.csv").write_text("a,b\n1,2\n")
+    assert "summary.csv is unreadable" in "".join(_check_page(write_report(run, tmp_path / "r2.html")).text)
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "", '{"status": "comp'])
+def test_a_manifest_that_is_no_table_is_one_line(tiny_run, tmp_path, text):
+    run = _copy(tiny_run, tmp_path / "run")
+    (run / "manifest.json").write_text(text)
+    with pytest.raises(IclError, match=r"manifest\.json .*; give a folder whose manifest\.json was fully written"):
+        write_report(run, tmp_path / "r.html")
