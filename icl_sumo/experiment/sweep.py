@@ -579,7 +579,7 @@ def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, 
         # (closing the cluster) instead of each dying with a traceback of its own
         with _sigint_ignored():
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=":0", silence_logs=40)  # ":0": any free port (8787 may be taken)
         client = Client(cluster)
     try:
         futures = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -144,3 +145,96 @@ def tomllib_loads_flat_minus(flat: dict, prefix: str) -> dict:
             d = d.setdefault(part, {})
         d[last] = value
     return nested
+
+
+def test_a_sweep_folder_is_locked_while_it_runs(tmp_path):
+    from icl_sumo.errors import IclError
+    from icl_sumo.experiment.sweep import folder_lock
+
+    with folder_lock(tmp_path, "sweep"):
+        with pytest.raises(IclError, match=rf"{tmp_path} is in use: another sweep \(process {os.getpid()}\) is running"):
+            with folder_lock(tmp_path, "sweep"):
+                pass
+    with folder_lock(tmp_path, "sweep"):  # released when the block ends
+        pass
+
+
+def test_a_run_left_running_by_a_stopped_worker_is_closed_as_interrupted(tmp_path):
+    from icl_sumo.experiment.run import close_abandoned_run
+
+    run = tmp_path / "pen1_seed1"
+    run.mkdir()
+    (run / "manifest.json").write_text(json.dumps({"status": "running", "seed": 1}))
+    rows = "t_s,vehicle_id,raw_err_m\n0.1,a,1.0\n0.1,b,2.0\n0.2,a,3.0\n0.2,b,4"  # the last line cut short
+    (run / "vehicles.csv").write_text(rows)
+    (run / ".vehicles.csv.x.tmp").write_text("half")
+    (run / ".space_reserve").write_bytes(b"\0" * 10)
+    assert close_abandoned_run(run, "SIGTERM", "the sweep was stopped")
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted" and manifest["signal"] == "SIGTERM"
+    assert (run / "vehicles.csv").read_text().endswith("3.0\n")
+    assert sorted(p.name for p in run.iterdir()) == ["manifest.json", "summary.csv", "vehicles.csv"]
+    overall = pd.read_csv(run / "summary.csv").query("vehicle_id == 'ALL'")
+    assert overall["rmse_m"].iloc[0] == pytest.approx(np.sqrt((1 + 4 + 9) / 3), abs=1e-3)
+    # a run that closed itself, or a folder that is no run, is left alone
+    assert not close_abandoned_run(run, "SIGTERM", "again")
+    assert not close_abandoned_run(tmp_path / "nothing", "SIGTERM", "x")
+
+
+@pytest.mark.parametrize("damage", ["delete", "empty", "no overall rows"])
+def test_a_complete_run_whose_summary_is_lost_is_run_again(tmp_path, isolated_cache, damage):
+    out = tmp_path / "sw"
+    sweep(CROSSROAD, [1.0], [1], out, overrides=SETS, workers=1, progress=False, log=lambda m: None)
+    summary = out / "pen1_seed1" / "summary.csv"
+    if damage == "delete":
+        summary.unlink()
+    elif damage == "empty":
+        summary.write_text("")
+    else:
+        summary.write_text(summary.read_text().splitlines()[0] + "\n")
+    messages = []
+    table = sweep(CROSSROAD, [1.0], [1], out, overrides=SETS, workers=1, progress=False, log=messages.append)
+    assert messages[0].startswith("note: pen1_seed1: ") and messages[0].endswith("it is set aside and run again")
+    assert (out / "pen1_seed1.unfinished-1").is_dir() and summary.is_file() and len(table) == 1
+
+
+def test_a_user_error_in_a_worker_is_one_line_without_its_traceback(tmp_path, isolated_cache, capfd):
+    from icl_sumo.experiment.sweep import RunsFailed
+
+    with pytest.raises(RunsFailed, match=r"2 run\(s\) of the sweep failed, first: pen1_seed\d: gnss\.start_utc = "
+                                         r"2015-10-08T01:00:00Z: only 0 healthy satellite"):
+        sweep(CROSSROAD, [1.0], [1, 2], tmp_path / "sw", workers=2, progress=False, log=lambda m: None,
+              overrides=[*SETS, "gnss.start_utc=2015-10-08T01:00:00Z"])
+    err = capfd.readouterr().err
+    assert "Compute Failed" not in err and "Traceback" not in err, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["SIGTERM to the sweep", "Ctrl-C to the process group"])
+def test_stopping_a_two_worker_sweep_marks_every_run_interrupted(tmp_path, isolated_cache, how):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sw"
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT), "MPLBACKEND": "Agg"}
+    proc = subprocess.Popen([sys.executable, "-m", "icl_sumo", "sweep", str(CROSSROAD), "--penetration", "1.0",
+                             "--seeds", "1,2", "--duration", "600", "--out", str(out), "--workers", "2",
+                             "--no-progress", "--set", SETS[1]], env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list(out.glob("*/vehicles.csv"))) < 2:
+        time.sleep(0.2)
+    time.sleep(2)
+    if how.startswith("SIGTERM"):
+        proc.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == (143 if how.startswith("SIGTERM") else 130), err
+    assert "Traceback" not in err and "leaked semaphore" not in err, err
+    statuses = {p.parent.name: json.loads(p.read_text())["status"] for p in out.glob("*/manifest.json")}
+    assert statuses == {"pen1_seed1": "interrupted", "pen1_seed2": "interrupted"}, statuses
+    for name in statuses:
+        assert (out / name / "vehicles.csv").read_bytes().endswith(b"\n")
