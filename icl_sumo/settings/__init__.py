@@ -140,16 +140,18 @@ def umask() -> int:
 
 
 def check_not_dangling(path: str | Path, option: str = "--out") -> None:
-    """IclError (one line) if ``path`` is a symbolic link that leads nowhere: a loop of
-    links, or a link to a path that does not exist (a folder made there would land at the
-    link's target, or fail late). Called before any preparation."""
-    path = Path(path)
-    if os.path.lexists(path) and not os.path.exists(path):
+    """IclError (one line) if ``path``, or a folder above it, is a symbolic link that leads
+    nowhere: a loop of links, or a link to a path that does not exist (a folder made there
+    would land at the link's target, or fail late). Called before any preparation."""
+    path = Path(os.path.abspath(path))
+    for p in (path, *path.parents):
+        if not os.path.lexists(p) or os.path.exists(p):
+            continue
+        where = f"{option} {path}" + (f": {p}" if p != path else "")
         try:
-            os.stat(path)
+            os.stat(p)
         except OSError as exc:
             if exc.errno == errno.ELOOP:
-                raise IclError(f"{option} {path} is a loop of symbolic links; give a real folder path") from None
-        raise IclError(f"{option} {path} is a symbolic link to {os.readlink(path)}, which does not exist; give a real "
-                       f"folder path, or make the link's target first")
-
+                raise IclError(f"{where} is a loop of symbolic links; give a real folder path") from None
+        raise IclError(f"{where} is a symbolic link to {os.readlink(p)}, which does not exist; give a real folder "
+                       f"path, or make the link's target first")

@@ -56,5 +56,7 @@ def test_out_that_is_a_broken_link_or_a_loop(tmp_path):
     (tmp_path / "b").symlink_to(tmp_path / "a")
     with pytest.raises(IclError, match="is a loop of symbolic links"):
         check_not_dangling(tmp_path / "a")
+    with pytest.raises(IclError, match=r"a/run: .*/a is a loop of symbolic links"):  # a folder below the loop
+        check_not_dangling(tmp_path / "a" / "run")
     check_not_dangling(tmp_path / "new")  # a path that does not exist yet is fine
     check_not_dangling(tmp_path)
