@@ -45,16 +45,16 @@ from typing import Hashable, Sequence
 import numpy as np
 from scipy.special import logsumexp
 
-from ..errors import IclError
-from ..gnss.solution import IB, IX, IY, kf_update
-from .config import EstimationConfig
-from .mapmatch import (
+from ...errors import IclError
+from ...gnss.solution import IB, IX, IY, kf_update
+from ..config import EstimationConfig
+from ..mapmatch import (
     RoadMeasurement,
     road_log_likelihood,
     road_measurement,
     road_settings,
 )
-from .state_kernels import (
+from ..state_kernels import (
     compact_rows,
     condition_pairs,
     condition_pairs_numpy,
