@@ -51,14 +51,15 @@ from ..gnss.solution import (
 from .config import EstimationConfig
 from .mapmatch import road_measurement, road_settings
 from .rbpf import (
-    align_columns,
+    aligned_columns,
     condition_prior,
+    draw_ancestors,
     effective_sample_size,
     fix_input_from_receiver,
     predict_bias,
+    prior_draws,
     prior_sigmas,
     normalise_log_weights,
-    systematic_resample,
 )
 
 
@@ -112,13 +113,7 @@ class ExactRbpf:
         if self.bias_m is None or np.array_equal(prn, self.prn):
             self.prn = prn
             return
-        src, new = align_columns(self.prn, prn)
-        p = self.n_particles
-        out = np.empty((p, len(prn)))
-        out[:, ~new] = self.bias_m[:, src[~new]]
-        if new.any():
-            out[:, new] = self._prior[new] * self.rng.standard_normal((1, p, int(new.sum())))[0]
-        self.bias_m = out
+        self.bias_m = aligned_columns(self.bias_m, self.prn, prn, self._prior, self.rng)[0]  # as the fast bank's
         self.prn = prn
 
     def _init_members(self, pr_m: np.ndarray, sat_ecef_m, sigma_m, valid) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +165,7 @@ class ExactRbpf:
         self._set_satellites(prn)
         self._first = self.bias_m is None
         if self._first:
-            self.bias_m = self._prior * self.rng.standard_normal((1, p, len(prn)))[0]
+            self.bias_m = prior_draws(self._prior, (p, len(prn)), self.rng)  # a new filter of the fast bank
         self._dt = 0.0 if self._t_s is None else float(t_s) - self._t_s
         self._t_s = float(t_s)
         self.bias_m = predict_bias(self.bias_m, self._dt, cfg, self.rng)
@@ -312,7 +307,7 @@ class ExactRbpf:
         # resample
         resampled = ess < cfg.resample_ess_fraction * p
         if resampled:
-            idx = systematic_resample(self.log_w[None], self.rng.random(1))[0]
+            idx = draw_ancestors(self.log_w[None], self.rng)[0]
             self.bias_m = self.bias_m[idx]
             self.mean = self.mean[idx]
             self.cov = self.cov[idx]

@@ -80,7 +80,7 @@ def _pair_slots(sh, frow, slot, out):
 def pair_slots(sh: np.ndarray, frow: np.ndarray, slot: np.ndarray) -> np.ndarray:
     """``sh[frow, :, slot]``: ``[K, P, 2]`` from per-filter values ``sh[F', P, M, 2]``, pair
     ``k`` reading filter ``frow[k]``'s slot ``slot[k]`` (the ``G C`` shifts of
-    :meth:`~icl_sumo.estimation.rbpf.FastRbpfBank._pair_shift`). A copy, in one compiled
+    :func:`~icl_sumo.estimation.rbpf.road.pair_shift`). A copy, in one compiled
     pass per pair over the cores (numpy's fancy index reads the strided slots on one);
     the same values to the bit."""
     frow = np.asarray(frow, np.int64)

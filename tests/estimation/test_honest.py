@@ -271,4 +271,4 @@ def test_only_a_car_that_could_face_both_ways_counts_as_of_unknown_direction(div
     run, _ = _run(lm, sc, receiver_fixes(sc), estimation_config(mechanisms=("raw", "centralized")), seed=1,
                   channel=lossless(1000.0))
     bank = run.mechanisms["centralized"].filters.bank
-    assert bank._ambiguous.tolist() == [False, True, False]
+    assert bank.ambiguous.tolist() == [False, True, False]

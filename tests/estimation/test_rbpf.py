@@ -15,6 +15,7 @@ from icl_sumo.estimation.rbpf import (
     fix_input_from_receiver,
     systematic_resample,
 )
+from icl_sumo.estimation.rbpf.road import order_and_spans, pair_shift, shift_width
 from synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 N_EPOCHS = 300  # 30 s at 10 Hz
@@ -246,19 +247,19 @@ def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, cross
                 bank.set_filters([f"f{i}" for i in range(n_f)])
             steps.append(bank.step(0.1 if k else 0.0, pf, pv, fi, fusion=fusion))
         a, b = banks
-        blocked |= len(b._blocks(pf, pv, fi, np.flatnonzero(np.r_[True, pf[1:] != pf[:-1]]))) > 1
+        blocked |= len(order_and_spans(b.config, b.n_particles, pf, pv, fi)[1]) > 1
         np.testing.assert_array_equal(a.bias_m, b.bias_m)
         np.testing.assert_array_equal(a.log_w, b.log_w)
         np.testing.assert_array_equal(a.fit, b.fit)
         # the stored pairs are the same; their storage order follows the blocks (by filter row and key here)
-        oa, ob = (np.lexsort((x._stored.key, x._stored_row)) for x in (a, b))
-        np.testing.assert_array_equal(a._stored_row[oa], b._stored_row[ob])
+        oa, ob = (np.lexsort((x.pairs.states.key, x.pairs.rows)) for x in (a, b))
+        np.testing.assert_array_equal(a.pairs.rows[oa], b.pairs.rows[ob])
         for field in ("key", "mu", "cov", "log_z", "standing", "t_s", "sats"):
-            np.testing.assert_array_equal(getattr(a._stored, field)[oa], getattr(b._stored, field)[ob], err_msg=field)
+            np.testing.assert_array_equal(getattr(a.pairs.states, field)[oa], getattr(b.pairs.states, field)[ob], err_msg=field)
         for field in ("bias_m", "bias_cov_m2", "ess", "resampled", "pair_error_m", "pair_cov_m2"):
             np.testing.assert_array_equal(getattr(steps[0], field), getattr(steps[1], field), err_msg=field)
     assert blocked  # the small budget did split the update
-    assert len(banks[0]._stored_row) > len(pf)  # members that missed the last update are kept
+    assert len(banks[0].pairs) > len(pf)  # members that missed the last update are kept
 
 
 def test_pairs_in_any_filter_order_give_the_same_filters_and_come_back_in_it(grid_lane_map, crossing):
@@ -283,17 +284,17 @@ def test_pairs_in_any_filter_order_give_the_same_filters_and_come_back_in_it(gri
                 bank.set_filters([f"f{i}" for i in range(n_f)])
             steps.append(bank.step(0.1 if k else 0.0, qf, qv, fi))
         a, b = banks
-        order, spans = b._order_and_spans(pf[rev], pv[rev], fi)
+        order, spans = order_and_spans(b.config, b.n_particles, pf[rev], pv[rev], fi)
         assert order is not None and len(spans) > 1  # sorted and cut into blocks
         assert b.pair_order(pf[rev][order], pv[rev][order], fi) is None  # in the update's order: nothing copied
         np.testing.assert_array_equal(a.bias_m, b.bias_m)
         np.testing.assert_array_equal(a.log_w, b.log_w)
         for field in ("pair_error_m", "pair_cov_m2"):
             np.testing.assert_array_equal(getattr(steps[0], field)[rev], getattr(steps[1], field), err_msg=field)
-        oa, ob = (np.lexsort((x._stored.key, x._stored_row)) for x in (a, b))
-        np.testing.assert_array_equal(a._stored_row[oa], b._stored_row[ob])
+        oa, ob = (np.lexsort((x.pairs.states.key, x.pairs.rows)) for x in (a, b))
+        np.testing.assert_array_equal(a.pairs.rows[oa], b.pairs.rows[ob])
         for field in ("mu", "cov", "log_z"):
-            np.testing.assert_array_equal(getattr(a._stored, field)[oa], getattr(b._stored, field)[ob], err_msg=field)
+            np.testing.assert_array_equal(getattr(a.pairs.states, field)[oa], getattr(b.pairs.states, field)[ob], err_msg=field)
 
 
 def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing):
@@ -309,7 +310,7 @@ def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing
                                          fis, seed=9)
         runs[f32] = cor
         want = np.float32 if f32 else np.float64
-        assert bank._stored.mu.dtype == want and bank._stored.log_z.dtype == want
+        assert bank.pairs.states.mu.dtype == want and bank.pairs.states.log_z.dtype == want
     assert runs[True][-1] < 0.5 * raw[-1]  # both filters do their job
     np.testing.assert_allclose(runs[True], runs[False], atol=5e-3)
 
@@ -326,10 +327,10 @@ def test_a_block_gets_the_shifts_of_the_whole_update(grid_lane_map, crossing):
     bank.set_filters([f"f{i}" for i in range(8)])
     pf = np.r_[np.zeros(v, int), np.arange(1, 8)]  # filter 0 hears everyone, the others one vehicle each
     pv = np.r_[np.arange(v), np.arange(7) % v]
-    whole = bank._pair_shift(pf, pv, fi)
-    width = bank._shift_width(pf)
+    whole = pair_shift(bank.bias_m, pf, pv, fi)
+    width = shift_width(pf)
     block = np.flatnonzero(pf >= 1)  # alone: one member per filter, so no padding would be chosen
-    assert bank._shift_width(pf[block]) != width
-    np.testing.assert_array_equal(bank._pair_shift(pf[block], pv[block], fi, width), whole[block])
+    assert shift_width(pf[block]) != width
+    np.testing.assert_array_equal(pair_shift(bank.bias_m, pf[block], pv[block], fi, width), whole[block])
     with pytest.raises(ValueError, match="width"):
-        bank._pair_shift(pf, pv, fi, 1)
+        pair_shift(bank.bias_m, pf, pv, fi, 1)

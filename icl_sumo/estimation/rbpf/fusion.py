@@ -1,0 +1,68 @@
+"""ICL fusion inside a bank: the particles of destination filters drawn from the predicted
+sets of source filters (:func:`fuse`), before the update's likelihoods. The weights and
+counts come from :mod:`icl_sumo.estimation.fusion` (the rules) through the filter plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import IclError
+from .pairs import PairStates, PairStore, reorder_states
+from .resampling import systematic_indices
+from .state import BankState
+
+
+def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.random.Generator,
+         states: PairStates | None = None, pair_filter=None) -> None:
+    """ICL fusion: the particles of filters ``dest`` drawn from the sets of ``src``.
+
+    Triples ``(dest_row[T], src_row[T], count[T])``, grouped by destination in the
+    order given; each destination's counts sum to ``P``. From each source ``count``
+    particles are drawn by systematic resampling on its weights (one uniform per
+    triple, one draw of shape ``[T]``), all from the sets as they are *before* this
+    call (so the order of the destinations does not matter); a destination's draws are
+    stacked in triple order and get equal weights. Filters not named keep their
+    particles and weights. ``states`` (:class:`.pairs.PairStates` of this update's pairs,
+    road conditioning, with ``pair_filter[K]`` their filter rows): a new particle takes
+    its members' states from one of the destination's own particles (the one drawn, or
+    for an imported particle one drawn by the destination's weights: one more uniform per
+    destination), and so do the stored pairs of ``store``.
+    """
+    dest = np.asarray(dest_row, dtype=int).ravel()
+    src = np.asarray(src_row, dtype=int).ravel()
+    cnt = np.asarray(count, dtype=int).ravel()
+    keep = cnt > 0
+    dest, src, cnt = dest[keep], src[keep], cnt[keep]
+    if dest.size == 0:
+        return
+    p = state.n_particles
+    rows = np.unique(dest)
+    if np.any(np.bincount(dest, weights=cnt, minlength=state.n_filters)[rows] != p):
+        raise IclError("fuse: the counts of each destination filter must sum to the particle count")
+    u = rng.random(dest.size)
+    cw = np.cumsum(np.exp(state.log_w), axis=1)
+    cw /= cw[:, -1:]
+    flat = (cw + np.arange(state.n_filters)[:, None]).ravel()
+    t = np.repeat(np.arange(dest.size), cnt)  # the triple of each draw
+    k = np.arange(t.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)  # draw index within its triple
+    pos = (u[t] + k) / cnt[t] + src[t]
+    idx = np.clip(np.searchsorted(flat, pos, side="right") - src[t] * p, 0, p - 1)
+    drawn = state.bias_m[src[t], idx]  # [sum(cnt), S], in triple order
+    order = np.argsort(dest[t], kind="stable")  # group the draws by destination
+    new = state.bias_m.copy()
+    new[rows] = drawn[order].reshape(rows.size, p, -1)
+    if states is not None:
+        # each new particle's member states: from one of the destination's own particles
+        # (the drawn one, or for an imported particle one drawn by the own weights)
+        own = np.where(src[t] == dest[t], idx, -1)[order].reshape(rows.size, p)
+        u_own = rng.random(rows.size)
+        for r_i, d in enumerate(rows):
+            miss = own[r_i] < 0
+            if miss.any():
+                own[r_i, miss] = systematic_indices(state.log_w[d], int(miss.sum()), u_own[r_i])
+        reorder_states(states, np.asarray(pair_filter, int), rows, own)
+        store.follow(rows, own)  # and the members that missed this update
+    state.bias_m = new
+    state.log_w[rows] = -np.log(p)
+    state.fresh[rows] = False

@@ -1,0 +1,263 @@
+"""The members' road-conditioned fix errors: :class:`PairStates` of (filter, member) pairs,
+and the bank's store of them between updates (:class:`PairStore`).
+
+The vehicle states are not carried per particle (the steady-state projection, DESIGN.md):
+conditioned on particle ``p``, member ``i``'s position is its own fix minus the effect of
+the bias hypothesis and of its fix-error estimate, ``xy_i - G_i C_p - mu[p]``. With road
+conditioning ``mu`` and its covariance are kept per (filter, member) pair and particle;
+the store keeps the pairs of the last updates (filter rows in the bank's current
+numbering), renumbers them when the filters change (:meth:`PairStore.carry`), lets them
+follow their particles through resampling and fusion (:meth:`PairStore.follow`), drops
+them after ``state_memory_s`` (:meth:`PairStore.prune`) and predicts them to an update
+(:meth:`PairStore.predicted`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import IclError
+from ..state_kernels import compact_rows, gather_particles, predicted_states
+from .inputs import FixInput, satellite_mask
+
+
+def floor_covariance(cov_m2: np.ndarray, min_sigma_m: float) -> np.ndarray:
+    """2 x 2 covariances ``[..., 2, 2]`` with their smallest eigenvalue raised to at least
+    ``min_sigma_m^2`` (by adding a multiple of the identity: the directions stay)."""
+    c = np.asarray(cov_m2, float)
+    tr = c[..., 0, 0] + c[..., 1, 1]
+    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]
+    lam_min = 0.5 * tr - np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+    add = np.maximum(min_sigma_m * min_sigma_m - lam_min, 0.0)
+    return c + add[..., None, None] * np.eye(2)
+
+
+
+@dataclass(frozen=True)
+class PairStates:
+    """The road-conditioned fix errors of ``K`` (filter, member) pairs.
+
+    key: ``[K]`` uint64 member keys; mu: ``[K, P, 2]`` per particle the estimate of the
+    member's fix error (its position under particle p is ``xy_i - G_i C_p - mu[p]``) [m];
+    cov: ``[K, 2, 2]`` its covariance, shared by the pair's particles (the fast form's
+    shared gain) [m^2]; log_z: ``[K, P]`` for a member that stood still at its last update,
+    the log road likelihood of that update (the denominator of its next likelihood ratio),
+    else 0; standing: ``[K]`` bool, the member stands still (stored: stood at its last
+    update; its ``mu, cov`` are then the unconditioned parent); t_s: ``[K]`` time of the
+    pair's last update (the bank's clock) [s]; sats: ``[K]`` uint64 bit mask of the
+    member's satellites then (a change renews its fix error). The bank's stored states
+    keep ``mu`` and ``log_z`` in float32 with ``estimation.store_float32``.
+    """
+
+    key: np.ndarray
+    mu: np.ndarray
+    cov: np.ndarray
+    log_z: np.ndarray
+    standing: np.ndarray
+    t_s: np.ndarray
+    sats: np.ndarray
+
+    def take(self, idx: np.ndarray) -> "PairStates":
+        return PairStates(self.key[idx], self.mu[idx], self.cov[idx], self.log_z[idx], self.standing[idx],
+                          self.t_s[idx], self.sats[idx])
+
+    def keep(self, idx: np.ndarray) -> "PairStates":
+        """:meth:`take` of increasing rows ``idx``, the large arrays compacted in place
+        (:func:`.state_kernels.compact_rows`: this object's arrays are changed; no copy of
+        their size). For the bank's own stored states, which nothing else holds."""
+        return PairStates(self.key[idx], compact_rows(self.mu, idx), self.cov[idx], compact_rows(self.log_z, idx),
+                          self.standing[idx], self.t_s[idx], self.sats[idx])
+
+    @staticmethod
+    def empty(n_particles: int) -> "PairStates":
+        return PairStates(np.zeros(0, np.uint64), np.zeros((0, n_particles, 2)), np.zeros((0, 2, 2)),
+                          np.zeros((0, n_particles)), np.zeros(0, bool), np.zeros(0), np.zeros(0, np.uint64))
+
+
+def pair_hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """``[K]`` uint64 hash of (filter row, member key) pairs, for sorted lookups (equality
+    of row and key is checked after the lookup, so a collision cannot mix pairs up)."""
+    with np.errstate(over="ignore"):
+        return np.asarray(keys, np.uint64) ^ (np.asarray(rows, np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15))
+
+
+def lookup_pairs(rows_a, keys_a, rows_q, keys_q) -> np.ndarray:
+    """For each query pair ``(rows_q[Q], keys_q[Q])`` the index of the same pair in
+    ``(rows_a[A], keys_a[A])``, or -1."""
+    out = np.full(len(rows_q), -1, dtype=np.int64)
+    if len(rows_a) == 0 or len(rows_q) == 0:
+        return out
+    ha = pair_hash(rows_a, keys_a)
+    order = np.argsort(ha, kind="stable")
+    hs = ha[order]
+    hq = pair_hash(rows_q, keys_q)
+    pos = np.minimum(np.searchsorted(hs, hq), len(hs) - 1)
+    cand = order[pos]
+    ok = (hs[pos] == hq) & (np.asarray(rows_a)[cand] == np.asarray(rows_q)) & (np.asarray(keys_a)[cand] == np.asarray(keys_q))
+    out[ok] = cand[ok]
+    return out
+
+
+def reorder_states(states: PairStates, pair_filter: np.ndarray, rows: np.ndarray, anc: np.ndarray) -> None:
+    """In place: pairs of filter ``rows[r]`` take their particles' states from ancestors
+    ``anc[r, P]``."""
+    if len(rows) == 0 or len(pair_filter) == 0:
+        return
+    pos = np.full(int(max(rows.max(), pair_filter.max())) + 1, -1, dtype=int)
+    pos[rows] = np.arange(len(rows))
+    k = np.flatnonzero(pos[pair_filter] >= 0)
+    gather_particles(states.mu, states.log_z, k, pos[pair_filter[k]], anc)
+
+
+def standing_members(pv: np.ndarray, fix: FixInput, standing_speed_mps: float) -> np.ndarray:
+    """``[K]`` members that stand still: their receiver's speed below
+    ``standing_speed_mps`` (``estimation.standing_speed_mps``; unknown speed: not standing)."""
+    if fix.vel_mps is None:
+        return np.zeros(len(pv), bool)
+    vel = np.asarray(fix.vel_mps, float)[pv]
+    with np.errstate(invalid="ignore"):
+        return np.hypot(vel[:, 0], vel[:, 1]) < standing_speed_mps
+
+
+class PairStore:
+    """The stored (filter, member) pairs of a bank: ``rows[K']`` their filter rows (in the
+    bank's current numbering) and ``states`` (:class:`PairStates`, ``K'`` pairs) their
+    members' fix-error states as of their last update. Pairs missing from an update stay
+    for ``estimation.state_memory_s``; the stored ``mu, log_z`` are in float32 with
+    ``estimation.store_float32`` (:meth:`begin_update`)."""
+
+    def __init__(self, n_particles: int) -> None:
+        self.n_particles = int(n_particles)
+        self.rows = np.zeros(0, dtype=int)
+        self.states: PairStates | None = PairStates.empty(self.n_particles)
+        self._n_keyless = -1  # vehicles of the last keyless fix input (their row index is their key)
+        self._kept: PairStates | None = None  # between begin_update and end_update: the kept pairs' small fields
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def carry(self, par: np.ndarray) -> None:
+        """Renumber the stored pairs for the new filters ``par[F_new]`` (their parent rows):
+        a pair follows its filter to every new filter copied from it (a split gives it to
+        each); pairs of filters without a successor are dropped."""
+        if len(self.rows) == 0:
+            return
+        order = np.argsort(par, kind="stable")
+        ps = par[order]
+        lo = np.searchsorted(ps, self.rows, side="left")
+        cnt = np.searchsorted(ps, self.rows, side="right") - lo
+        src = np.repeat(np.arange(len(self.rows)), cnt)
+        within = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        self.rows = order[np.repeat(lo, cnt) + within]
+        if src.size == len(self.states.key) and np.array_equal(src, np.arange(src.size)):
+            return  # every pair follows its filter once, in order: renumbered, no copy
+        # (pairs dropped only: compacted in place; a split copies)
+        self.states = self.states.keep(src) if src.size < 2 or np.all(src[1:] > src[:-1]) else self.states.take(src)
+
+    def follow(self, rows: np.ndarray, anc: np.ndarray) -> None:
+        """In place: the stored pairs of filters ``rows[R]`` take their particles' states
+        from the ancestors ``anc[R, P]`` (after resampling, fusion or recovery draws)."""
+        reorder_states(self.states, self.rows, rows, anc)
+
+    def prune(self, pf: np.ndarray, states: PairStates, t_s: float, memory_s: float) -> None:
+        """Drop the stored pairs that this update renews (pairs ``pf[K]`` with keys
+        ``states.key``: their states are in ``states`` now) or that are older than
+        ``memory_s`` at the bank's time ``t_s``: what is left are the members that missed
+        this update, kept for the next ones (:meth:`end_update` stores them after this
+        update's pairs). Idempotent."""
+        old_row, old = self.rows, self.states
+        if not len(old_row):
+            return
+        keep = (lookup_pairs(pf, states.key, old_row, old.key) < 0) & (t_s - old.t_s <= memory_s)
+        if not keep.all():
+            idx = np.flatnonzero(keep)
+            self.rows, self.states = old_row[idx], old.keep(idx)
+
+    def predicted(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput, t_s: float, config) -> PairStates:
+        """The fix-error states of pairs ``(pf[K], pv[K])`` predicted to the bank's time ``t_s``.
+
+        A stored pair (same filter, or the filter it was copied from, and the same member;
+        kept for ``state_memory_s`` when the member missed updates) has its state decay as
+        the fix error decorrelates over the time since its last update (``rho = exp(-dt /
+        fix_error_tau_s)``; ``rho = 0`` when the member's satellites changed, which renews
+        its fix error): ``mu <- rho mu``, ``cov <- rho^2 cov + (1 - rho^2) R`` with ``R``
+        the fix's own covariance (``fix_cov_scale`` times the reported one, floored at
+        ``min_cross_sigma_m``). A new pair starts at ``mu = 0``, ``cov = R``. A member that
+        stood still at its last update keeps the log-likelihood of that update (``log_z``)
+        for the ratio of its next one. ``config``: :class:`~icl_sumo.estimation.config.EstimationConfig`.
+        """
+        cfg = config
+        pf = np.asarray(pf, int)
+        pv = np.asarray(pv, int)
+        if fix.vehicle_key is None and len(self.rows) and fix.n_vehicles != self._n_keyless:
+            raise IclError("road conditioning keeps per-vehicle states between updates: pass FixInput.vehicle_key "
+                           "(a stable key per vehicle) when the vehicles change; fix: fix_input_from_receiver(..., "
+                           "vehicle_key=...)")
+        self._n_keyless = fix.n_vehicles
+        key = fix.keys[pv]
+        k = pf.size
+        r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv], cfg.min_cross_sigma_m)
+        sats = satellite_mask(fix)[pv]
+        cov = r_cov.copy()
+        rho = np.zeros(k)
+        st = self.states
+        src = lookup_pairs(self.rows, st.key, pf, key)
+        has = src >= 0
+        if has.any():
+            has[has] = t_s - st.t_s[src[has]] <= cfg.state_memory_s
+            s_ = src[has]
+            age = t_s - st.t_s[s_]
+            cov[has] = st.cov[s_]
+            tau = cfg.fix_error_tau_s
+            r = np.exp(-age / tau) if tau > 0 else np.zeros(age.size)
+            rho[has] = np.where(st.sats[s_] == sats[has], r, 0.0)
+        src = np.where(has, src, -1)
+        use_z = st.standing[np.maximum(src, 0)] & has if len(st.standing) else np.zeros(k, bool)  # stood: its ratio
+        mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
+        cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
+        return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.standing_speed_mps), np.full(k, t_s),
+                          sats)
+
+    def begin_update(self, pf: np.ndarray, states: PairStates, t_s: float, memory_s: float,
+                     float32: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Start storing an update of pairs ``pf[K]`` (predicted ``states``): the pairs it
+        renews and the expired ones are dropped (:meth:`prune`), and the new stored arrays
+        ``(mu[K + K', P, 2], cov[K + K', 2, 2], log_z[K + K', P])`` are made with the kept
+        pairs' states in their tail (no concatenation); the caller writes this update's
+        pairs into their head, in their order, then calls :meth:`end_update`. The old
+        arrays are let go meanwhile (their memory is free for the update)."""
+        self.prune(pf, states, t_s, memory_s)
+        kept = self.states
+        k, p = pf.size, self.n_particles
+        n_all = k + len(self.rows)
+        dtype = np.float32 if float32 else np.float64  # the stored states' (their memory: config)
+        mu_s, cov_s, log_z_s = np.empty((n_all, p, 2), dtype), np.empty((n_all, 2, 2)), np.empty((n_all, p), dtype)
+        mu_s[k:], cov_s[k:], log_z_s[k:] = kept.mu, kept.cov, kept.log_z  # the kept pairs now, then freed
+        self._kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats)
+        self.states = None
+        return mu_s, cov_s, log_z_s
+
+    def end_update(self, pf: np.ndarray, states: PairStates, mu_s: np.ndarray, cov_s: np.ndarray,
+                   log_z_s: np.ndarray) -> None:
+        """Store the update begun by :meth:`begin_update`: its pairs ``pf[K]`` (keys, flags
+        and times from ``states``) first, then the kept ones, over the arrays written."""
+        kept, self._kept = self._kept, None
+        self.rows = np.concatenate([pf, self.rows])
+        self.states = PairStates(np.concatenate([states.key, kept.key]), mu_s, cov_s, log_z_s,
+                                 np.concatenate([states.standing, kept.standing]),
+                                 np.concatenate([states.t_s, kept.t_s]), np.concatenate([states.sats, kept.sats]))
+
+    def copy_particles(self, rows: np.ndarray, dest: np.ndarray, src: np.ndarray) -> None:
+        """In place: in the stored pairs of filters ``rows[T]`` (ascending), particle
+        ``dest[t, j]`` takes the states of particle ``src[t, j]`` (``[T, W]`` each; a
+        repeated pair assigns the same value again). For particles redrawn around
+        ancestors (recovery)."""
+        k = np.flatnonzero(np.isin(self.rows, rows))
+        if not k.size:
+            return
+        t_k = np.searchsorted(rows, self.rows[k])
+        s_k, a_k = dest[t_k], src[t_k]  # [K', W]
+        self.states.mu[k[:, None], s_k] = self.states.mu[k[:, None], a_k]
+        self.states.log_z[k[:, None], s_k] = self.states.log_z[k[:, None], a_k]
