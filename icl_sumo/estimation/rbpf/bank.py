@@ -51,6 +51,20 @@ class BankStep:
     pair_cov_m2: np.ndarray | None = None
 
 
+class _StateField:
+    """An attribute of the bank that is its :class:`.state.BankState`'s, read and written
+    through."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, bank, owner=None):
+        return self if bank is None else getattr(bank.state, self.name)
+
+    def __set__(self, bank, value) -> None:
+        setattr(bank.state, self.name, value)
+
+
 class FastRbpfBank:
     """``F`` fast RBPFs over one satellite set, updated with one array computation.
 
@@ -83,40 +97,15 @@ class FastRbpfBank:
         self.ambiguous = np.zeros(0, dtype=bool)
 
     # -- the state ------------------------------------------------------------------------
+    keys = _StateField()  #: the filters' keys in row order
+    prn = _StateField()  #: ``[S]`` the columns' satellites
+    prior_sigma_m = _StateField()  #: ``[S]`` the prior 1-sigma of each column's common error [m]
+    bias_m = _StateField()  #: ``[F, P, S]`` the particles: common pseudo-range errors per satellite [m]
+    log_w = _StateField()  #: ``[F, P]`` normalised log-weights
+
     @property
     def n_filters(self) -> int:
         return self.state.n_filters
-
-    @property
-    def keys(self) -> list[Hashable]:
-        return self.state.keys
-
-    @property
-    def prn(self) -> np.ndarray:
-        return self.state.prn
-
-    @property
-    def prior_sigma_m(self) -> np.ndarray:
-        """``[S]`` the prior 1-sigma of each column's common error [m]."""
-        return self.state.prior_sigma_m
-
-    @property
-    def bias_m(self) -> np.ndarray:
-        """``[F, P, S]`` the particles: common pseudo-range errors per satellite [m]."""
-        return self.state.bias_m
-
-    @bias_m.setter
-    def bias_m(self, value: np.ndarray) -> None:
-        self.state.bias_m = value
-
-    @property
-    def log_w(self) -> np.ndarray:
-        """``[F, P]`` normalised log-weights."""
-        return self.state.log_w
-
-    @log_w.setter
-    def log_w(self, value: np.ndarray) -> None:
-        self.state.log_w = value
 
     @property
     def bursts(self) -> int:
