@@ -585,6 +585,9 @@ CASES += [
     Case("cache entry replaced by a file", RUN, 0,
          r"^cache: network .*plymouth\.net\.xml was corrupt \(its folder is a file or a broken link\); rebuilt$",
          "complete", setup=lambda ctx: _entry_replaced_by_file(ctx)),
+    Case("a cache folder of one kind replaced by a file", RUN, 0,
+         r"^cache: .*/states was a file, not a folder; removed it \(what it held is rebuilt\)$", "complete",
+         setup=lambda ctx: (shutil.rmtree(ctx.cache / "states"), (ctx.cache / "states").write_text("x"))),
     # --- 15: signals in the loop's closing
     Case("three Ctrl-C 0.3 s apart", LONG[:-2], 130, r"^interrupted: the results written so far are kept",
          "interrupted", signals=((signal.SIGINT, _vehicles_grow()), (signal.SIGINT, _elapsed(0.3)),

@@ -325,8 +325,14 @@ def sweep_sections(folder: Path, level: int = 2) -> list[str]:
     out.append(_section("Runs", _runs_html(folder), level))
     for name, label in (("sweep_paired.csv", "paired summaries (sweep_paired.csv)"),
                         ("sweep_summary.csv", "overall summary of every run (sweep_summary.csv)")):
-        table = _read_csv(folder / name)
-        if table is not None and not table.empty:
+        if not (folder / name).is_file():
+            continue
+        try:  # the statistics are numbers: a damaged table is said, not shown as if it were results
+            table = read_table(folder / name, columns=("mechanism",), numeric=("rmse_m", "mean_m", "p95_m"))
+        except DataError as exc:
+            out.append(f"<div class=\"status bad\">{_e(str(exc))}</div>")
+            continue
+        if not table.empty:
             out.append(_details(label, _df_html(table)))
     return out
 

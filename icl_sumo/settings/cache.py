@@ -155,6 +155,9 @@ def cached_file(
     log = log or log_to_stderr
     parent = entry_dir.parent
     with contextlib.ExitStack() as stack:
+        if os.path.lexists(parent) and not parent.is_dir() and parent.parent.is_dir():
+            _discard(parent)  # a file where the cache's folder of this kind belongs: the cache is ours to mend
+            log(f"cache: {parent} was a file, not a folder; removed it (what it held is rebuilt)")
         try:
             parent.mkdir(parents=True, exist_ok=True)
             stack.enter_context(_build_lock(parent / f".{entry_dir.name}.lock", what, log))

@@ -224,3 +224,10 @@ def test_a_manifest_that_is_no_table_is_one_line(tiny_run, tmp_path, text):
     (run / "manifest.json").write_text(text)
     with pytest.raises(IclError, match=r"manifest\.json .*; give a folder whose manifest\.json was fully written"):
         write_report(run, tmp_path / "r.html")
+
+
+def test_a_sweep_summary_with_text_in_its_statistics_is_said(tiny_run, tmp_path):
+    sweep = _fake_sweep(tiny_run, tmp_path / "sweep")
+    (sweep / "sweep_summary.csv").write_text("icl.alpha,seed,mechanism,rmse_m\n0.2,1,raw,1.5\n0.5,1,raw,lots\n")
+    text = "".join(_check_page(write_report(sweep)).text)
+    assert "column rmse_m holds 'lots' in data row 2, not a number" in text
