@@ -17,7 +17,30 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
+
+
+class Choices(Sequence):
+    """Choices read when a setting is checked: ``names()`` of a registry that may grow (the
+    mechanisms, the fusion rules), not a copy taken when the settings were declared."""
+
+    def __init__(self, names: Callable[[], Sequence[Any]]) -> None:
+        self._names = names
+
+    def __getitem__(self, i):
+        return tuple(self._names())[i]
+
+    def __len__(self) -> int:
+        return len(tuple(self._names()))
+
+    def __contains__(self, value: object) -> bool:
+        return value in tuple(self._names())
+
+    def __iter__(self):
+        return iter(tuple(self._names()))
+
+    def __repr__(self) -> str:
+        return f"Choices({tuple(self._names())!r})"
 
 
 def param(
@@ -31,12 +54,15 @@ def param(
     """A dataclass field with a default, an allowed range or set of choices, and a doc.
 
     ``lo``/``hi`` are inclusive bounds for numbers (and for each element of a list).
-    ``choices`` restricts a string (or each element of a list of strings).
+    ``choices`` restricts a string (or each element of a list of strings); a
+    :class:`Choices` is kept as it is (read at each check), any other sequence as a tuple.
     Mutable defaults (lists) are stored as tuples.
     """
     if isinstance(default, list):
         default = tuple(default)
-    meta = {"lo": lo, "hi": hi, "choices": tuple(choices) if choices is not None else None, "doc": doc}
+    if choices is not None and not isinstance(choices, Choices):
+        choices = tuple(choices)
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
     return dataclasses.field(default=default, metadata=meta)
 
 

@@ -12,26 +12,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..config import param
+from ..config import Choices, param
 from ..errors import ConfigError
+from . import registry
 
-#: Mechanism names: ``centralized`` takes ``centralized.scope`` and ``icl`` takes ``icl.rule``;
-#: the suffixed names pin them, so several run side by side.
-MECHANISMS = (
-    "raw", "centralized", "centralized:all", "centralized:components", "decentralized",
-    "icl", "icl:constant", "icl:max_degree", "icl:random", "icl:varmin",
-)  # fmt: skip
 FILTER_KINDS = ("fast", "exact")
-CENTRALIZED_SCOPES = ("all", "components")
-ICL_RULES = ("constant", "max_degree", "random", "varmin")
 
 
 @dataclass(frozen=True)
 class EstimationConfig:
     """Cooperative map matching: which mechanisms run and how their RBPFs are set up."""
 
+    # the names (estimation/registry.py): centralized takes centralized.scope and icl takes
+    # icl.rule; the suffixed names (icl:varmin) pin them, so several run side by side
     mechanisms: tuple[str, ...] = param(
-        ["raw", "centralized", "decentralized", "icl"], choices=MECHANISMS,
+        ["raw", "centralized", "decentralized", "icl"], choices=Choices(registry.mechanism_names),
         doc="localization mechanisms to run side by side",
     )
     n_particles: int = param(200, lo=2, hi=100_000, doc="particles per RBPF")
@@ -238,7 +233,7 @@ class CentralizedConfig:
     themselves; packet loss splits components.
     """
 
-    scope: str = param("all", choices=CENTRALIZED_SCOPES, doc="all: one filter over every vehicle; components: one per component")
+    scope: str = param("all", choices=registry.CENTRALIZED_SCOPES, doc="all: one filter over every vehicle; components: one per component")
     n_particles: int = param(
         0, lo=0, hi=100_000, doc="particles per centralized filter (0: estimation.n_particles)"
     )
@@ -251,7 +246,7 @@ class CentralizedConfig:
 class IclConfig:
     """Interpenetrating Cooperative Localization (``[icl]``): fusion of neighbours' particles."""
 
-    rule: str = param("varmin", choices=ICL_RULES, doc="fusion weight rule of the plain 'icl' mechanism")
+    rule: str = param("varmin", choices=Choices(registry.rule_names), doc="fusion weight rule of the plain 'icl' mechanism")
     # ICL's filters draw on their neighbours' particles at every update, so each holds a
     # share of its neighbourhood's cloud; with 50 particles instead of 200 its RMSE moved by
     # +0.04-0.07 m at 10 % and at 100 % penetration (rush hour, seeds 1-3; docs/results.md,
@@ -282,39 +277,17 @@ class IclConfig:
         _check_own_particles("icl", self.n_particles)
 
 
-def particles_of(name: str, estimation: EstimationConfig, centralized: CentralizedConfig, icl: IclConfig) -> int:
-    """The particle count of mechanism ``name``'s filters: ``centralized.n_particles`` for
-    the centralized ones, ``icl.n_particles`` for the icl ones, when set (> 0), else
-    ``estimation.n_particles`` (also decentralized's; raw has none: 0)."""
-    if name == "raw":
-        return 0
-    own = (centralized.n_particles if name.startswith("centralized")
-           else icl.n_particles if name.startswith("icl") else 0)
-    return int(own) if own > 0 else int(estimation.n_particles)
-
-
-def resolved_mechanism(name: str, centralized: CentralizedConfig, icl: IclConfig) -> str:
-    """The mechanism ``name`` runs: ``centralized`` is ``centralized:<centralized.scope>``,
-    ``icl`` is ``icl:<icl.rule>``; every other name is itself."""
-    if name == "centralized":
-        return f"centralized:{centralized.scope}"
-    if name == "icl":
-        return f"icl:{icl.rule}"
-    return name
-
-
 def check_distinct_mechanisms(mechanisms, centralized: CentralizedConfig, icl: IclConfig) -> None:
     """A :class:`ConfigError` if two of ``mechanisms`` run the same mechanism (``centralized``
     and ``centralized:all`` with ``centralized.scope = "all"``, ``icl`` and ``icl:varmin`` with
     ``icl.rule = "varmin"``): the same filter twice, under two names, in two sets of columns."""
     seen: dict[str, str] = {}
     for name in mechanisms:
-        runs = resolved_mechanism(name, centralized, icl)
+        runs = registry.resolved_mechanism(name, centralized, icl)
         if runs in seen:  # two names of one mechanism (one name twice: EstimationConfig refuses it)
             first = seen[runs]
-            plain = first if first in ("centralized", "icl") else name
-            setting = f"centralized.scope = {centralized.scope!r}" if plain == "centralized" else f"icl.rule = {icl.rule!r}"
-            why = f" ({plain!r} takes {setting})"
+            plain = first if registry.takes_setting(first) else name
+            why = f" ({plain!r} takes {registry.setting_of(plain, centralized, icl)})"
             raise ConfigError(f"estimation.mechanisms = {list(mechanisms)!r} runs {runs!r} twice, as {first!r} and "
                               f"{name!r}{why}; list each mechanism once")
         seen[runs] = name

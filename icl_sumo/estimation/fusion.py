@@ -6,7 +6,8 @@ summing to one (the linear model ``x_i(t+1) = sum_j a_ij x_j(t) + w_i(t)`` of th
 Sec. IV). A :class:`FusionGraph` lists the neighbourhoods as flat arrays; a rule returns
 :class:`FusionWeights` (the self weight per vehicle and the weight per link).
 
-Rules (:data:`RULES`):
+Rules (:data:`RULES`, each registered with ``@fusion_rule(name)``: a function of the
+:class:`FusionInputs`, the graph and what the packets carry, returning the weights):
 
 - ``constant``: ``a_ii = alpha``, the rest ``(1 - alpha) / |N_i|`` (``icl.alpha``);
 - ``max_degree``: the Metropolis form of the paper's max-degree weights (Xiao & Boyd,
@@ -36,6 +37,7 @@ Counts of particles from each weight row: :func:`particle_counts` (largest remai
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy.optimize import minimize, nnls
@@ -311,5 +313,108 @@ def particle_counts(self_w: np.ndarray, link_w: np.ndarray, host: np.ndarray, n_
     return base[:n], base[n:]
 
 
-#: The rules by name (``icl.rule`` and the ``icl:<rule>`` mechanism names).
-RULES = ("constant", "max_degree", "random", "varmin")
+
+# ----------------------------------------------------------------------------- the rules by name
+@dataclass(frozen=True)
+class FusionInputs:
+    """What a rule may weigh with, for the ``n`` vehicles of ``graph`` (those with a fix).
+
+    ``config``: the ``[icl]`` settings; ``neighbour_degree[n]``: the degree each one's packet
+    carried (its number of fusion neighbours at its last update); ``estimate_m[n, S]``: the
+    common-error estimates the packets carry (0 where none); ``known[n]``: whether it has
+    one; ``fix_g[n, 2, S]``: each one's bias-to-position map (NaN: none); ``prn[S]``;
+    ``rng``: the rule's own generator; ``consensus()``: one round of the mechanism's dynamic
+    average consensus, ``z[n, S]`` (it moves the consensus state: call it once per update,
+    or not at all).
+    """
+
+    graph: FusionGraph
+    config: object
+    neighbour_degree: np.ndarray
+    estimate_m: np.ndarray
+    known: np.ndarray
+    fix_g: np.ndarray
+    prn: np.ndarray
+    rng: np.random.Generator
+    consensus: Callable[[], np.ndarray]
+
+
+@dataclass(frozen=True)
+class FusionRule:
+    """A registered rule: ``weights(FusionInputs) -> FusionWeights``; ``sends(icl)``: the
+    packet fields it needs beyond ICL's own under the ``[icl]`` settings ``icl`` (keywords
+    of :func:`icl_sumo.comms.packet.packet_bytes`, e.g. ``("consensus",)``)."""
+
+    name: str
+    weights: Callable[[FusionInputs], FusionWeights]
+    sends: Callable[[object], tuple[str, ...]]
+
+
+#: The rules by name, in the order they were registered: ``icl.rule``'s choices and the
+#: ``icl:<rule>`` mechanism names (:mod:`~icl_sumo.estimation.registry`).
+RULES: dict[str, FusionRule] = {}
+
+
+def _sends_nothing(icl) -> tuple[str, ...]:
+    return ()
+
+
+def fusion_rule(name: str, *, sends: Callable[[object], tuple[str, ...]] | None = None):
+    """Decorator: register ``weights(FusionInputs) -> FusionWeights`` as the fusion rule
+    ``name`` (``icl.rule = name``, mechanism ``icl:<name>``); ``sends(icl)``: the packet
+    fields it needs beyond ICL's own (default none). A new rule is this and nothing else;
+    ``del RULES[name]`` takes it out again."""
+    if not name or ":" in name or name in RULES:
+        raise ValueError(f"fusion rule {name!r}: a name must be new, non-empty and without ':'")
+
+    def register(weights: Callable[[FusionInputs], FusionWeights]) -> Callable[[FusionInputs], FusionWeights]:
+        RULES[name] = FusionRule(name, weights, sends or _sends_nothing)
+        return weights
+
+    return register
+
+
+@fusion_rule("constant")
+def constant_rule(inputs: FusionInputs) -> FusionWeights:
+    """:func:`constant` with ``icl.alpha``."""
+    return constant(inputs.graph, inputs.config.alpha)
+
+
+@fusion_rule("max_degree")
+def max_degree_rule(inputs: FusionInputs) -> FusionWeights:
+    """:func:`max_degree` with the degrees the packets carry."""
+    return max_degree(inputs.graph, inputs.neighbour_degree)
+
+
+@fusion_rule("random")
+def random_rule(inputs: FusionInputs) -> FusionWeights:
+    """:func:`random` with the rule's generator."""
+    return random(inputs.graph, inputs.rng)
+
+
+def _varmin_sends(icl) -> tuple[str, ...]:
+    # the consensus state z travels in the packets only when each vehicle solves its own row
+    return ("consensus",) if icl.varmin_target == "consensus" and icl.varmin_form == "local" else ()
+
+
+@fusion_rule("varmin", sends=_varmin_sends)
+def varmin_rule(inputs: FusionInputs) -> FusionWeights:
+    """:func:`varmin` (``icl.varmin_form = "local"``) or :func:`varmin_network`, toward the
+    target of ``icl.varmin_target``; a vehicle without an estimate of its own has nothing
+    to be close to: its max-degree row."""
+    cfg, graph, estimate, nb_deg = inputs.config, inputs.graph, inputs.estimate_m, inputs.neighbour_degree
+    if cfg.varmin_target == "neighbourhood":
+        target = neighbourhood_mean(graph, estimate)
+    else:
+        target = inputs.consensus()
+    g = np.nan_to_num(np.asarray(inputs.fix_g, float))
+    if cfg.varmin_form == "network":
+        g_ref = g.mean(axis=0) if g.size else np.zeros((2, inputs.prn.size))
+        w = varmin_network(graph, estimate @ g_ref.T, nb_deg, cfg.varmin_tie_m2)
+    else:
+        w = varmin(graph, g, estimate, target, nb_deg, cfg.varmin_tie_m2)
+    md = max_degree(graph, nb_deg)
+    known = inputs.known
+    self_w = np.where(known, w.self_w, md.self_w)
+    link_w = np.where(known[graph.host], w.link_w, md.link_w)
+    return FusionWeights(self_w, link_w)

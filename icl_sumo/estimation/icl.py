@@ -56,7 +56,7 @@ from .mechanism import MechanismEstimate, StepContext
 class IclMechanism(DecentralizedMechanism):
     """Decentralized filters that fuse their neighbours' particle sets with ``rule``.
 
-    ``filters``: the filter set (fast or exact); ``rule``: one of
+    ``filters``: the filter set (fast or exact); ``rule``: the name of a rule registered in
     :data:`icl_sumo.estimation.fusion.RULES`; ``config``: ``[icl]``; ``n_particles``: P;
     ``rng``: the random rule's generator (Dirichlet draws).
     """
@@ -68,6 +68,7 @@ class IclMechanism(DecentralizedMechanism):
             raise ValueError(f"unknown fusion rule {rule!r}; allowed: {', '.join(rules.RULES)}")
         self.name = name
         self.rule = rule
+        self._rule = rules.RULES[rule].weights
         self.config = config
         self.n_particles = int(n_particles)
         self.rng = rng
@@ -120,29 +121,10 @@ class IclMechanism(DecentralizedMechanism):
 
     def _weights(self, graph: rules.FusionGraph, keys: list, estimate: np.ndarray, known: np.ndarray,
                  fix_g: np.ndarray, prn: np.ndarray) -> rules.FusionWeights:
-        cfg = self.config
         nb_deg = np.array([self.degree.get(k, 0) for k in keys], dtype=int)
-        if self.rule == "constant":
-            return rules.constant(graph, cfg.alpha)
-        if self.rule == "max_degree":
-            return rules.max_degree(graph, nb_deg)
-        if self.rule == "random":
-            return rules.random(graph, self.rng)
-        if cfg.varmin_target == "neighbourhood":
-            target = rules.neighbourhood_mean(graph, estimate)
-        else:
-            target = self._consensus(graph, keys, estimate, known, prn)
-        g = np.nan_to_num(np.asarray(fix_g, float))
-        if cfg.varmin_form == "network":
-            g_ref = g.mean(axis=0) if g.size else np.zeros((2, prn.size))
-            w = rules.varmin_network(graph, estimate @ g_ref.T, nb_deg, cfg.varmin_tie_m2)
-        else:
-            w = rules.varmin(graph, g, estimate, target, nb_deg, cfg.varmin_tie_m2)
-        # a vehicle without an estimate of its own has nothing to be close to: max-degree row
-        md = rules.max_degree(graph, nb_deg)
-        self_w = np.where(known, w.self_w, md.self_w)
-        link_w = np.where(known[graph.host], w.link_w, md.link_w)
-        return rules.FusionWeights(self_w, link_w)
+        inputs = rules.FusionInputs(graph, self.config, nb_deg, estimate, known, fix_g, prn, self.rng,
+                                    consensus=lambda: self._consensus(graph, keys, estimate, known, prn))
+        return self._rule(inputs)
 
     def _consensus(self, graph: rules.FusionGraph, keys: list, estimate: np.ndarray, known: np.ndarray,
                    prn: np.ndarray) -> np.ndarray:

@@ -1,36 +1,31 @@
 """Runs the configured localization mechanisms side by side on every epoch.
 
 :class:`MechanismRunner` only builds the mechanisms named in ``estimation.mechanisms``
-(each from :data:`REGISTRY`), gives each its own generator and calls them in turn with the
-same :class:`~icl_sumo.estimation.mechanism.StepContext`: what the vehicles know this
-epoch (:class:`~icl_sumo.estimation.inputs.EstimatorInput`), their fixes in the form the
-fast filter takes, and whether the filters update (every ``estimation.update_every``-th
-epoch) or hold their estimates.
+(each by its kind's builder, registered here in :mod:`~icl_sumo.estimation.registry`),
+gives each its own generator and calls them in turn with the same
+:class:`~icl_sumo.estimation.mechanism.StepContext`: what the vehicles know this epoch
+(:class:`~icl_sumo.estimation.inputs.EstimatorInput`), their fixes in the form the fast
+filter takes, and whether the filters update (every ``estimation.update_every``-th epoch)
+or hold their estimates.
 
-Generators: the runner's generator spawns one child per *registered* filter mechanism,
-in registry order, whichever are configured; a mechanism's draws therefore do not
-depend on which other mechanisms run beside it (adding one to a run leaves the others'
-results unchanged to the bit).
+Generators: the runner's generator spawns one child per *registered* filter mechanism, in
+the registry's order (:func:`~icl_sumo.estimation.registry.filter_mechanisms`), whichever
+are configured; a mechanism's draws therefore do not depend on which other mechanisms run
+beside it (adding one to a run leaves the others' results unchanged to the bit).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from ..errors import ConfigError
 from ..keyed_random import hash64_of_ids
+from . import registry
 from .centralized import CentralizedMechanism
-from .config import (
-    CentralizedConfig,
-    EstimationConfig,
-    IclConfig,
-    check_distinct_mechanisms,
-    particles_of,
-)
+from .config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .decentralized import DecentralizedMechanism
 from .filters import ExactFilters, FastFilters
 from .icl import IclMechanism
@@ -76,35 +71,27 @@ class BuildContext:
         raise ConfigError(f"estimation.filter_kind = {self.config.filter_kind!r} is not allowed: expected 'fast' or 'exact'")
 
 
-def _centralized(scope: str | None, name: str):
-    def build(b: BuildContext, rng: np.random.Generator):
-        n = particles_of(name, b.config, b.centralized, b.icl)
-        return CentralizedMechanism(b.filter_set(rng, n), scope or b.centralized.scope, name)
-
-    return build
+@registry.builder("raw")
+def _raw(b: BuildContext, rng, name: str, variant: None) -> RawMechanism:
+    return RawMechanism()
 
 
-def _icl(rule: str | None, name: str):
-    def build(b: BuildContext, rng: np.random.Generator):
-        bank_rng, rule_rng = rng.spawn(2)
-        n = particles_of(name, b.config, b.centralized, b.icl)
-        return IclMechanism(b.filter_set(bank_rng, n), rule or b.icl.rule, b.icl, n, rule_rng, name)
-
-    return build
+@registry.builder("centralized")
+def _centralized(b: BuildContext, rng: np.random.Generator, name: str, scope: str) -> CentralizedMechanism:
+    n = registry.particles_of(name, b.config, b.centralized, b.icl)
+    return CentralizedMechanism(b.filter_set(rng, n), scope, name)
 
 
-#: Filter mechanisms by name, in the order their generators are spawned (append only).
-REGISTRY: dict[str, Callable[[BuildContext, np.random.Generator], object]] = {
-    "centralized": _centralized(None, "centralized"),
-    "decentralized": lambda b, rng: DecentralizedMechanism(b.filter_set(rng)),
-    "icl": _icl(None, "icl"),
-    "icl:constant": _icl("constant", "icl:constant"),
-    "icl:max_degree": _icl("max_degree", "icl:max_degree"),
-    "icl:random": _icl("random", "icl:random"),
-    "icl:varmin": _icl("varmin", "icl:varmin"),
-    "centralized:all": _centralized("all", "centralized:all"),
-    "centralized:components": _centralized("components", "centralized:components"),
-}
+@registry.builder("decentralized")
+def _decentralized(b: BuildContext, rng: np.random.Generator, name: str, variant: None) -> DecentralizedMechanism:
+    return DecentralizedMechanism(b.filter_set(rng))
+
+
+@registry.builder("icl")
+def _icl(b: BuildContext, rng: np.random.Generator, name: str, rule: str) -> IclMechanism:
+    bank_rng, rule_rng = rng.spawn(2)
+    n = registry.particles_of(name, b.config, b.centralized, b.icl)
+    return IclMechanism(b.filter_set(bank_rng, n), rule, b.icl, n, rule_rng, name)
 
 
 class MechanismRunner:
@@ -135,17 +122,17 @@ class MechanismRunner:
         centralized, icl = centralized or CentralizedConfig(), icl or IclConfig()
         check_distinct_mechanisms(config.mechanisms, centralized, icl)
         build = BuildContext(config, lane_map, frame, receiver, motion, centralized, icl)
-        streams = dict(zip(REGISTRY, rng.spawn(len(REGISTRY))))
+        order = registry.filter_mechanisms()
+        streams = dict(zip(order, rng.spawn(len(order))))
         self.mechanisms: dict = {}
         for name in config.mechanisms:
-            if name == "raw":
-                self.mechanisms[name] = RawMechanism()
-            elif name in REGISTRY:
-                mech = REGISTRY[name](build, streams[name])
+            if not registry.is_mechanism(name):
+                raise ConfigError(f"estimation.mechanisms: unknown {name!r}; allowed: "
+                                  f"{', '.join(registry.mechanism_names())}")
+            mech = registry.build(name, build, streams.get(name), centralized, icl)
+            if registry.kind_of(name).filters:
                 mech.fix_error_tau_s = config.fix_error_tau_s if config.road_conditioning else 0.0
-                self.mechanisms[name] = mech
-            else:
-                raise ConfigError(f"estimation.mechanisms: unknown {name!r}; allowed: raw, {', '.join(REGISTRY)}")
+            self.mechanisms[name] = mech
         self._epoch = 0
         self._keys: dict = {}  # vehicle id -> its key (a hash), the same every epoch
         self._heading: dict = {}  # vehicle id -> (start of its current drive [s] or None, last direction driven [deg])

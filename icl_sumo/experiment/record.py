@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import IclError
+from ..estimation import registry
 from ..estimation.raw import raw_covariance
 from ..network.geo import GeoFrame
 from ..settings import umask
@@ -218,13 +219,8 @@ class CsvStream:
 
 
 def mechanism_columns(mech: str) -> list[str]:
-    """Columns a localization mechanism adds to vehicles.csv."""
-    cols = [f"{mech}_x_m", f"{mech}_y_m", f"{mech}_err_m", f"{mech}_along_err_m", f"{mech}_cross_err_m",
-            f"{mech}_nees"]
-    if mech == "raw":
-        return cols
-    cols += [f"{mech}_ess", f"{mech}_members"]
-    return cols + [f"{mech}_fused_share"] if mech.startswith("icl") else cols
+    """Columns a localization mechanism adds to vehicles.csv (its kind's, from the registry)."""
+    return registry.columns_of(mech)
 
 
 AGREEMENT_COLUMNS = ["t_s", "mechanism", "n", "spread_m", "common_rmse_m"]

@@ -46,7 +46,7 @@ import tomli_w
 from ..comms.channel import DsrcChannel, Links
 from ..comms.packet import packet_bytes
 from ..errors import ConfigError, DataError, IclError
-from ..estimation.config import particles_of
+from ..estimation import registry
 from ..estimation.inputs import EstimatorInput
 from ..estimation.runner import MechanismRunner
 from ..gnss.ephemeris import Ephemeris
@@ -674,17 +674,14 @@ def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats:
     st = channel.stats
     update_hz = scenario.gnss.epoch_rate_hz / scenario.estimation.update_every
     per_update = st.delivered.sum() / st.sender_updates if st.sender_updates else 0.0
-    exact = scenario.estimation.filter_kind == "exact"
     sizes = {}
+    sections = (scenario.estimation, scenario.centralized, scenario.icl)
     for mech in scenario.estimation.mechanisms:
-        if mech == "raw":
+        fields = registry.packet_fields(mech, *sections)
+        if fields is None:  # raw: no packets of its own
             continue
-        icl = mech.startswith("icl")
-        rule = mech.split(":", 1)[1] if ":" in mech else scenario.icl.rule
-        consensus = (icl and rule == "varmin" and scenario.icl.varmin_target == "consensus"
-                     and scenario.icl.varmin_form == "local")  # only then does z travel in the packets
-        p = particles_of(mech, scenario.estimation, scenario.centralized, scenario.icl)
-        sizes[mech] = packet_bytes(n_sats, p, pseudo_ranges=exact, particles=icl, consensus=consensus)["total"]
+        p = registry.particles_of(mech, *sections)
+        sizes[mech] = packet_bytes(n_sats, p, **dict.fromkeys(fields, True))["total"]
     return {
         "loss": scenario.dsrc.loss,
         "updates": st.updates,

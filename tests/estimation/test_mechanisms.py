@@ -8,7 +8,8 @@ import pytest
 from icl_sumo.errors import ConfigError, IclError
 from icl_sumo.estimation.config import CentralizedConfig, IclConfig
 from icl_sumo.estimation.groups import assign_component_keys, component_pairs, host_pairs, link_components
-from icl_sumo.estimation.runner import REGISTRY, MechanismRunner
+from icl_sumo.estimation import registry
+from icl_sumo.estimation.runner import MechanismRunner
 from synthetic import estimation_config, estimator_input, links_among, lossless, make_scenario, receiver_fixes, road_lanes
 
 
@@ -158,7 +159,7 @@ def test_a_mechanism_does_not_depend_on_the_others_beside_it(grid_lane_map, town
     _, both = _run(grid_lane_map, sc, fixes, both_cfg, seed=2, n=30)
     for (_, a), (_, b) in zip(alone, both):
         assert np.array_equal(a.by_mechanism["decentralized"].x_m, b.by_mechanism["decentralized"].x_m)
-    assert list(REGISTRY)[:2] == ["centralized", "decentralized"]  # generator order: append only
+    assert registry.filter_mechanisms()[:2] == ("centralized", "decentralized")  # generator order: append only
 
 
 def test_a_mechanism_is_run_once():
@@ -184,9 +185,12 @@ def test_a_mechanism_is_run_once():
 
 
 def test_every_configurable_mechanism_is_registered():
-    from icl_sumo.estimation.config import MECHANISMS
+    from icl_sumo.estimation.config import EstimationConfig
 
-    assert set(MECHANISMS) == {"raw", *REGISTRY}
+    choices = EstimationConfig.__dataclass_fields__["mechanisms"].metadata["choices"]
+    assert tuple(choices) == registry.mechanism_names()
+    assert set(choices) == {"raw", *registry.filter_mechanisms()}
+    assert set(registry.BUILDERS) == set(registry.KINDS)
 
 
 def test_runner_exact_kind_matches_fast_accuracy(grid_lane_map, town):
