@@ -1,8 +1,7 @@
 """Shared fixtures: real SUMO networks built once per test session into a temporary cache.
 
-The tests mirror the package (``tests/network/`` for ``icl_sumo/network/`` ...). This folder
-is on ``sys.path`` (pytest's rootdir conftest), so every test imports the synthetic grid
-scenarios as ``from synthetic import ...``.
+The tests mirror the package (``tests/network/`` for ``icl_sumo/network/`` ...). The synthetic
+grid scenarios are library code: ``from icl_sumo.experiment.synthetic import ...``.
 """
 
 from __future__ import annotations
@@ -55,6 +54,6 @@ def isolated_cache(tmp_path, monkeypatch, net_cache):
 def grid_lane_map(tmp_path_factory):
     """LaneMap of a netgenerate 4 x 4 grid of 200 m blocks (the synthetic scenarios' roads)."""
     from icl_sumo.network.lanes import LaneMap
-    from synthetic import build_grid_net
+    from icl_sumo.experiment.synthetic import build_grid_net
 
     return LaneMap.from_net(build_grid_net(tmp_path_factory.mktemp("grid")))

@@ -15,16 +15,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run from a checkout without installing the package
-
-from icl_sumo.estimation import fusion  # noqa: E402
+from icl_sumo.estimation import fusion
 
 
 def case(n: int, k: int, s: int, seed: int):

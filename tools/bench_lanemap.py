@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import subprocess
-import sys
 import tempfile
 import time
 import warnings
@@ -24,10 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from icl_sumo.network.lanes import LaneMap  # noqa: E402
-from icl_sumo.settings import data_file  # noqa: E402
+from icl_sumo.network.lanes import LaneMap
+from icl_sumo.settings import data_file
 
 
 def annarbor_net(tmp: Path) -> tuple[Path, str]:

@@ -14,7 +14,7 @@ Usage::
     python tools/bench_rbpf.py [--particles 200] [--vehicles 10] [--steps 40]
                                [--filters 150] [--members 30] [--repeat 5] [--skip-exact]
 
-Synthetic input: ``tests/synthetic.py`` (a netgenerate grid, satellites on
+Synthetic input: ``icl_sumo/experiment/synthetic.py`` (a netgenerate grid, satellites on
 straight lines at ~20,200 km, pseudo-ranges = range + clock + common bias + noise, fixes
 from each vehicle's own EKF).
 """
@@ -23,25 +23,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run from a checkout without installing the package
-sys.path.insert(0, str(ROOT / "tests"))  # the synthetic grid scenarios live with the tests
-
-from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
-from icl_sumo.comms.channel import DsrcChannel  # noqa: E402
-from icl_sumo.comms.config import DsrcConfig  # noqa: E402
-from icl_sumo.estimation.groups import host_pairs  # noqa: E402
-from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver  # noqa: E402
-from icl_sumo.estimation.rbpf_exact import ExactRbpf  # noqa: E402
-from synthetic import build_grid_net, make_scenario, receiver_fixes, road_lanes  # noqa: E402
-from icl_sumo.network.lanes import LaneMap  # noqa: E402
+from icl_sumo.estimation.config import EstimationConfig
+from icl_sumo.comms.channel import DsrcChannel
+from icl_sumo.comms.config import DsrcConfig
+from icl_sumo.estimation.groups import host_pairs
+from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
+from icl_sumo.estimation.rbpf_exact import ExactRbpf
+from icl_sumo.experiment.synthetic import build_grid_net, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.network.lanes import LaneMap
 
 
 def bench_exact_vs_fast(lane_map, n_particles: int, n_vehicles: int, n_steps: int) -> None:
@@ -81,7 +76,6 @@ def bench_exact_vs_fast(lane_map, n_particles: int, n_vehicles: int, n_steps: in
     print(f"    time per step: exact {te * 1e3:.2f} ms, fast {tf * 1e3:.2f} ms, ratio {te / tf:.1f}x")
     print(f"    |fast - exact| position: median {np.median(diff[10:]):.3f} m, max {diff[10:].max():.3f} m (after 1 s)")
     print(f"    error vs truth (second half): raw {raw:.2f} m, fast {err(fast_xy):.2f} m, exact {err(exact_xy):.2f} m")
-
 
 
 def _time_bank(bank, host, member, fi, repeat):

@@ -15,17 +15,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from icl_sumo.constants import OSM_ATTRIBUTION  # noqa: E402
-from icl_sumo.network.build import ensure_network  # noqa: E402
-from icl_sumo.traffic.demand import DemandConfig, ensure_routes  # noqa: E402
+from icl_sumo.constants import OSM_ATTRIBUTION
+from icl_sumo.network.build import ensure_network
+from icl_sumo.traffic.demand import DemandConfig, ensure_routes
 
 
 def _parse_sets(items: list[str]) -> dict:

@@ -12,12 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import os
-import sys
-
 import numpy as np
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
 def autocorr_time_s(e: np.ndarray, dt_s: float) -> float:

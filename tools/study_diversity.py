@@ -1,6 +1,6 @@
 """CMM error vs number of cooperating vehicles and road-direction diversity (synthetic).
 
-What it measures: on the synthetic GNSS scenario of ``tests/synthetic.py``
+What it measures: on the synthetic GNSS scenario of ``icl_sumo/experiment/synthetic.py``
 (a real ``LaneMap`` of a netgenerate 4 x 4 grid of 200 m blocks placed at Ann Arbor,
 satellites on straight lines at ~20,200 km, pseudo-ranges = range + clock + a constant
 common bias per satellite + white noise, each vehicle's own EKF fix from ``ReceiverBank``),
@@ -35,23 +35,16 @@ from __future__ import annotations
 
 import argparse
 import ast
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run from a checkout without installing the package
-sys.path.insert(0, str(ROOT / "tests"))  # the synthetic grid scenarios live with the tests
-
-from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
-from icl_sumo.comms.channel import RangeChannel  # noqa: E402
-from icl_sumo.comms.config import DsrcConfig  # noqa: E402
-from icl_sumo.estimation.runner import MechanismRunner  # noqa: E402
-from synthetic import build_grid_net, estimator_input, make_scenario, receiver_fixes, road_lanes  # noqa: E402
-from icl_sumo.network.lanes import LaneMap  # noqa: E402
+from icl_sumo.estimation.config import EstimationConfig
+from icl_sumo.estimation.runner import MechanismRunner
+from icl_sumo.experiment.synthetic import build_grid_net, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.network.lanes import LaneMap
 
 N_SATS = 8
 
@@ -81,7 +74,7 @@ def run_case(lane_map: LaneMap, n: int, layout: str, seed: int, args) -> dict:
     fixes = receiver_fixes(sc)
     cfg = EstimationConfig(**{"mechanisms": ("raw", "centralized"), **args.est})
     runner = MechanismRunner(cfg, lane_map, np.random.default_rng([seed, 777]), frame=sc.frame)
-    channel = RangeChannel(DsrcConfig(max_range_m=100_000.0))
+    channel = lossless(100_000.0)  # every vehicle hears every other: one component
     est = np.empty((n_epochs, n, 2))
     raw = np.empty((n_epochs, n, 2))
     ess = np.full(n_epochs, np.nan)

@@ -14,21 +14,16 @@ from __future__ import annotations
 
 import argparse
 import ast
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # run from a checkout without installing the package
-sys.path.insert(0, str(ROOT / "tests"))  # the synthetic grid scenarios live with the tests
-
-from icl_sumo.estimation.config import EstimationConfig  # noqa: E402
-from icl_sumo.estimation.runner import MechanismRunner  # noqa: E402
-from icl_sumo.network.lanes import LaneMap  # noqa: E402
-from icl_sumo.report.summary import NEES_95  # noqa: E402
-from synthetic import build_grid_net, estimator_input, lossless, receiver_fixes, standing_crossroad  # noqa: E402
+from icl_sumo.estimation.config import EstimationConfig
+from icl_sumo.estimation.runner import MechanismRunner
+from icl_sumo.network.lanes import LaneMap
+from icl_sumo.report.summary import NEES_95
+from icl_sumo.experiment.synthetic import build_grid_net, estimator_input, lossless, receiver_fixes, standing_crossroad
 
 
 def _cov(run, est, fix) -> np.ndarray:

@@ -16,7 +16,7 @@ from icl_sumo.gnss.config import GnssConfig
 from icl_sumo.gnss.errors import common_sigma_m
 from icl_sumo.gnss.simulator import GnssSimulator, raw_fixes
 from icl_sumo.network.geo import GeoFrame
-from synthetic import estimation_config, estimator_input, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, estimator_input, make_scenario, receiver_fixes, road_lanes
 
 
 def _epochs(cfg: GnssConfig, seeds, times_s):

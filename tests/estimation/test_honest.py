@@ -19,7 +19,7 @@ from icl_sumo.gnss.observation import GnssObservation
 from icl_sumo.gnss.receiver import ReceiverBank
 from icl_sumo.network.lanes import LaneMap
 from icl_sumo.report.summary import NEES_95
-from synthetic import (estimation_config, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes,
+from icl_sumo.experiment.synthetic import (estimation_config, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes,
                        standing_crossroad)
 
 

@@ -14,7 +14,7 @@ from icl_sumo.estimation.icl import IclMechanism
 from icl_sumo.estimation.mechanism import StepContext
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
 from icl_sumo.estimation.runner import MechanismRunner
-from synthetic import estimation_config, estimator_input, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, estimator_input, make_scenario, receiver_fixes, road_lanes
 
 
 def _ring_scenario(lane_map, seed, n_epochs):

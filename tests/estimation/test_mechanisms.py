@@ -9,7 +9,7 @@ from icl_sumo.errors import ConfigError, IclError
 from icl_sumo.estimation.config import CentralizedConfig, IclConfig
 from icl_sumo.estimation.groups import assign_component_keys, component_pairs, host_pairs, link_components
 from icl_sumo.estimation.runner import REGISTRY, MechanismRunner
-from synthetic import estimation_config, estimator_input, links_among, lossless, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, estimator_input, links_among, lossless, make_scenario, receiver_fixes, road_lanes
 
 
 def _channel(range_m=150.0, max_neighbours=30):

@@ -15,7 +15,7 @@ from icl_sumo.estimation.rbpf import (
     fix_input_from_receiver,
     systematic_resample,
 )
-from synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 N_EPOCHS = 300  # 30 s at 10 Hz
 

@@ -30,7 +30,7 @@ import pytest
 
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
 from icl_sumo.estimation.rbpf_exact import ExactRbpf
-from synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 
 def _run_both(lane_map, use_residual: bool, n_epochs: int = 120, seed: int = 7, conditioning: bool = False):

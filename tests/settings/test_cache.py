@@ -94,7 +94,7 @@ def test_identical_network_builds_are_byte_identical(tmp_path):
 
 def test_rush_hour_routes_rebuilt_when_truncated(tmp_path):
     """The generated route file (here on a small grid, few trips) is verified on use."""
-    from synthetic import build_grid_net
+    from icl_sumo.experiment.synthetic import build_grid_net
 
     from icl_sumo.traffic.demand import DemandConfig, ensure_routes
 

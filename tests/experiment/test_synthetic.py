@@ -1,10 +1,10 @@
-"""Sanity of the synthetic GNSS scenario generator (``tests/synthetic.py``)."""
+"""Sanity of the synthetic GNSS scenario generator (``icl_sumo/experiment/synthetic.py``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from synthetic import make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import make_scenario, receiver_fixes, road_lanes
 
 
 # ---------------------------------------------------------------------------------------

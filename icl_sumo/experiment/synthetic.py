@@ -1,12 +1,14 @@
-"""Synthetic GNSS scenarios on a real (netgenerate) grid, for tests and benchmarks.
+"""Synthetic GNSS scenarios on a real (netgenerate) grid, for tests, benchmarks and studies.
 
 A 4 x 4 grid of 200 m blocks placed at Ann Arbor (``GeoFrame.ann_arbor()``), satellites on
 straight lines at about 20,200 km altitude around the sky, vehicles driving along lane
 centre lines, pseudo-ranges = geometric range + receiver clock + common bias + white
-noise, and each vehicle's own EKF fix from :class:`ReceiverBank`. Used by the tests
-under ``tests/estimation/`` and by ``tools/bench_rbpf.py`` and ``tools/study_diversity.py``
-(which put ``tests/`` on their path); it runs netgenerate, so it is not part of the package
-a user imports.
+noise, and each vehicle's own EKF fix from :class:`ReceiverBank`. No SUMO simulation and
+no shared data: the estimators are fed directly (:func:`estimator_input`), so a filter can
+be tested or measured in seconds. Used by the tests under ``tests/estimation/``,
+``tools/bench_rbpf.py``, ``tools/study_diversity.py`` and ``tools/study_lockin.py``
+(``from icl_sumo.experiment.synthetic import ...``). :func:`build_grid_net` runs SUMO's
+``netgenerate`` when called, never at import.
 """
 
 from __future__ import annotations
