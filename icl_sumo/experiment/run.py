@@ -1,6 +1,6 @@
 """One run of a scenario: the stepping loop and its outputs.
 
-The loop is the only place that knows the order of the components (DESIGN.md, data flow):
+The loop is the only place that knows the order of the components (docs/design.md, data flow):
 SUMO truth -> penetration -> GNSS -> receiver fixes -> DSRC channel -> estimators -> recorder.
 
 Outputs in the run folder:
@@ -598,7 +598,7 @@ class LoopStats:
 
 
 def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stats: LoopStats) -> None:
-    """The measured period, in the order of the data flow (DESIGN.md); keeps ``stats`` current."""
+    """The measured period, in the order of the data flow (docs/design.md); keeps ``stats`` current."""
     cfg = scenario.sumo
     dt = cfg.step_length_s
     n_meas = int(round(cfg.duration_s / dt))

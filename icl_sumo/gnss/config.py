@@ -22,7 +22,7 @@ multipath (zenith)             0.5        GM, 15 s     open-sky vehicle antenna 
 
 Non-common sigmas grow with elevation as ``sqrt(0.5 + 0.5 / sin^2 el)`` (= 1 at zenith,
 4.1 at 10 deg; the RTKLIB-style ``a^2 + b^2/sin^2 el`` with a = b). The common part
-dominates, as DESIGN.md's budget asks (~5 m 1-sigma UERE for single-frequency receivers,
+dominates, as the budget of docs/design.md asks (~5 m 1-sigma UERE for single-frequency receivers,
 GPS SPS <= 9 m horizontal 95 %): a single receiver's horizontal error is 2-4 m RMS on
 the default date (see tools/gnss_static.py). ``common_scale`` and ``noncommon_scale``
 scale either part for sensitivity studies.

@@ -6,7 +6,7 @@ there is no Python loop over receivers. The per-vehicle receiver bank
 (:mod:`icl_sumo.gnss.receiver`) and the estimators (:mod:`icl_sumo.estimation`) both build
 on this module; it knows nothing of either.
 
-Measurement model (DESIGN.md, "The estimation model")::
+Measurement model (docs/design.md, "The measurement model")::
 
     pr[n, s] = || r(x_n, y_n, h) - sat[s] || + b_n  (+ errors)
 
@@ -121,7 +121,7 @@ def bias_to_xy_map(hxy: np.ndarray, sigma_m: np.ndarray, valid: np.ndarray) -> n
 
     ``hxy[N,S,2]`` range Jacobians (``-u . dr/dx, -u . dr/dy``), ``sigma_m[N,S]``,
     ``valid[N,S]``. State (x, y, clock); NaN where fewer than 3 satellites are valid.
-    This is the ``G_i`` of DESIGN.md: a constant bias ``c[S]`` moves the fix by ``G @ c``.
+    This is the ``G_i`` of docs/design.md: a constant bias ``c[S]`` moves the fix by ``G @ c``.
     """
     n, s = valid.shape
     hmat = np.concatenate([hxy, np.ones((n, s, 1))], axis=-1)
