@@ -1,4 +1,4 @@
-"""Command line: argparse subcommands only, no logic.
+"""Command line: argparse subcommands only, no logic; each calls the Python API (:mod:`icl_sumo.api`).
 
 Every user error (IclError, and a bad command line) is printed as one line on stderr with
 exit code 2, without a traceback; Ctrl-C exits with 130 and SIGTERM with 143, after the run
@@ -42,17 +42,6 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--penetration", type=float, metavar="R", help="share of connected vehicles (traffic.penetration)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override any scenario field, e.g. --set estimation.n_particles=300 (repeatable)")
-
-
-def _overrides(args: argparse.Namespace) -> list[str]:
-    sets = []
-    if args.seed is not None:
-        sets.append(f"seed={args.seed}")
-    if args.duration is not None:
-        sets.append(f"sumo.duration_s={args.duration!r}")
-    if args.penetration is not None:
-        sets.append(f"traffic.penetration={args.penetration!r}")
-    return sets + list(args.set)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,45 +102,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args) -> int:
-    from .experiment.run import run_scenario
-    from .scenario import load_scenario
+    from .api import run
 
-    scenario = load_scenario(args.scenario, _overrides(args))
-    out = run_scenario(scenario, args.out, progress=not args.no_progress)
-    print(f"results in {out}")
+    result = run(args.scenario, args.out, seed=args.seed, duration_s=args.duration, penetration=args.penetration,
+                 overrides=args.set, progress=not args.no_progress)
+    print(f"results in {result.folder}")
     return 0
 
 
 def _cmd_sweep(args) -> int:
-    from .experiment.sweep import parse_floats, parse_grid, parse_ints, sweep
+    from .api import sweep
+    from .experiment.sweep import parse_floats, parse_grid, parse_ints
 
-    sets = list(args.set) + ([f"sumo.duration_s={args.duration!r}"] if args.duration is not None else [])
     if args.penetration is None and not args.grid:
         raise ConfigError("sweep needs --penetration R1,R2,... or --grid SECTION.KEY=V1,V2,... (or both)")
     pens = parse_floats(args.penetration, "--penetration") if args.penetration is not None else []
-    table = sweep(args.scenario, pens, parse_ints(args.seeds, "--seeds"), args.out, grid=parse_grid(args.grid),
-                  overrides=sets, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
-    if not table.empty:
-        print((args.out / "sweep_stats.md").read_text(encoding="utf-8"), end="")
+    result = sweep(args.scenario, args.out, penetration=pens, grid=parse_grid(args.grid),
+                   seeds=parse_ints(args.seeds, "--seeds"), duration_s=args.duration, overrides=args.set,
+                   workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    if not result.summary.empty:
+        print(result.markdown, end="")
     print(f"results in {args.out}")
     return 0
 
 
 def _cmd_study(args) -> int:
-    from .experiment.study import load_study, run_study
+    from .api import study
     from .experiment.sweep import parse_grid, parse_ints
 
-    study = load_study(args.study, seeds=parse_ints(args.seeds, "--seeds") if args.seeds is not None else None,
-                       duration_s=args.duration, grid=parse_grid(args.grid), overrides=args.set)
-    out = args.out if args.out is not None else Path("runs") / f"study_{study.name}"
-    table_md = run_study(study, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
-    print(table_md, end="")
-    print(f"results in {out}")
+    result = study(args.study, args.out, seeds=parse_ints(args.seeds, "--seeds") if args.seeds is not None else None,
+                   duration_s=args.duration, grid=parse_grid(args.grid), overrides=args.set, workers=args.workers,
+                   scheduler=args.scheduler, progress=not args.no_progress)
+    print(result.markdown, end="")
+    print(f"results in {result.folder}")
     return 0
 
 
 def _cmd_report(args) -> int:
-    from .report.html import write_report
+    from .api import write_report
 
     print(f"wrote {write_report(args.folder, args.out)}")
     return 0
@@ -160,9 +148,12 @@ def _cmd_report(args) -> int:
 def _cmd_show(args) -> int:
     import tomli_w
 
-    from .scenario import load_scenario, scenario_to_dict
+    from .api import load_scenario
+    from .scenario import scenario_to_dict
 
-    print(tomli_w.dumps(scenario_to_dict(load_scenario(args.scenario, _overrides(args)))), end="")
+    scenario = load_scenario(args.scenario, args.set, seed=args.seed, duration_s=args.duration,
+                             penetration=args.penetration)
+    print(tomli_w.dumps(scenario_to_dict(scenario)), end="")
     return 0
 
 
