@@ -533,7 +533,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
     A small copy on purpose: the project's writer (``experiment.record.atomic_write_text``)
     lives in the experiment layer, above report, and importing it here would be an upward
-    import (``check_layers.py``).
+    import (``tests/test_layers.py``).
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
