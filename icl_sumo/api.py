@@ -50,25 +50,34 @@ __all__ = [
 Overrides = Sequence[str] | Mapping[str, Any] | str | None
 
 
+def _toml_value(value: Any) -> str:
+    """A Python value as TOML text on one line (a list as ``[a, b]``)."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    import tomli_w
+
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
 def _override_list(overrides: Overrides) -> list[str]:
     """``overrides`` as ``section.key=value`` strings (a mapping's values written as TOML)."""
     if overrides is None:
         return []
     if isinstance(overrides, str):
         return [overrides]
-    if isinstance(overrides, Mapping):
-        import tomli_w
-
-        out = []
-        for key, value in overrides.items():
-            try:
-                text = tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
-            except TypeError:
-                raise ConfigError(f"overrides: {key} = {value!r} is not a TOML value (a number, string, bool "
-                                  f"or a list of them); give it as text, e.g. \"{key}=...\"") from None
-            out.append(f"{key}={text}")
-        return out
-    return [str(o) for o in overrides]
+    if not isinstance(overrides, Mapping):
+        return [str(o) for o in overrides]
+    out = []
+    for key, value in overrides.items():
+        if isinstance(value, Mapping):
+            raise ConfigError(f"overrides: {key} is a table; give its fields one by one, e.g. "
+                              f"{{\"{key}.<field>\": value}}")
+        try:
+            out.append(f"{key}={_toml_value(value)}")
+        except TypeError:
+            raise ConfigError(f"overrides: {key} = {value!r} is not a TOML value (a number, string, bool "
+                              f"or a list of them); give it as text, e.g. \"{key}=...\"") from None
+    return out
 
 
 def _number(value: Any, what: str) -> float:

@@ -92,6 +92,13 @@ def test_shortcuts_and_overrides_as_the_command_line_gives_them():
         api.load_scenario(CROSSROAD, duration_s="10")
     with pytest.raises(ConfigError, match="sumo.duration_s = -1.0 is out of range"):
         api.load_scenario(CROSSROAD, duration_s=-1)
+    # a mapping's values written as one-line TOML, as --set takes them
+    assert api._override_list({"estimation.mechanisms": ["raw", "icl"], "dsrc.loss": False, "meta.note": 'a"b'}) == [
+        'estimation.mechanisms=["raw", "icl"]', "dsrc.loss=false", 'meta.note="a\\"b"']
+    with pytest.raises(ConfigError, match=r"overrides: host is a table; give its fields one by one"):
+        api.load_scenario(CROSSROAD, {"host": {"trip_id": 1}})
+    with pytest.raises(ConfigError, match=r"overrides: x = .* is not a TOML value"):
+        api.load_scenario(CROSSROAD, {"x": object()})
 
 
 def test_sweep_and_study_through_the_api(tmp_path, isolated_cache):
