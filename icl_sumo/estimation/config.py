@@ -1,6 +1,6 @@
 """Settings of the cooperative map-matching estimators (the ``[estimation]`` section).
 
-Defaults follow the paper and DESIGN.md ("The estimation model"): a Rao-Blackwellized
+Defaults follow the paper and docs/design.md ("The estimation model"): a Rao-Blackwellized
 particle filter (RBPF) whose particles are the common pseudo-range errors of the visible
 satellites, a random-walk prediction, a road likelihood floored so that one off-map
 vehicle cannot zero every particle, systematic resampling when the effective sample size

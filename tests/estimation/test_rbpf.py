@@ -16,7 +16,7 @@ from icl_sumo.estimation.rbpf import (
     systematic_resample,
 )
 from icl_sumo.estimation.rbpf.road import order_and_spans, pair_shift, shift_width
-from synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
+from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 N_EPOCHS = 300  # 30 s at 10 Hz
 

@@ -29,7 +29,7 @@ from icl_sumo.estimation.rbpf import (
 )
 from icl_sumo.estimation.rbpf.prediction import predict, predict_bias
 from icl_sumo.estimation.rbpf.road import inverse_order, order_and_spans, update_blocks
-from synthetic import estimation_config
+from icl_sumo.experiment.synthetic import estimation_config
 
 
 def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):

@@ -8,7 +8,7 @@ so particles are plain common-error vectors that can be exchanged between filter
 fusion) without any alignment.
 
 The vehicle states are not carried per particle. This is the *steady-state projection*
-(DESIGN.md): conditioned on particle ``p``, vehicle ``i``'s Kalman-filter position is its
+(docs/design.md): conditioned on particle ``p``, vehicle ``i``'s Kalman-filter position is its
 own receiver fix minus the effect of the bias hypothesis,
 
     xy_i(p) = xy_i - G_i @ C_p,        cov = cov_xy_i,

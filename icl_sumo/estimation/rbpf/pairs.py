@@ -1,7 +1,7 @@
 """The members' road-conditioned fix errors: :class:`PairStates` of (filter, member) pairs,
 and the bank's store of them between updates (:class:`PairStore`).
 
-The vehicle states are not carried per particle (the steady-state projection, DESIGN.md):
+The vehicle states are not carried per particle (the steady-state projection, docs/design.md):
 conditioned on particle ``p``, member ``i``'s position is its own fix minus the effect of
 the bias hypothesis and of its fix-error estimate, ``xy_i - G_i C_p - mu[p]``. With road
 conditioning ``mu`` and its covariance are kept per (filter, member) pair and particle;
