@@ -131,6 +131,36 @@ class GroupedCandidates:
     n_scored: int = 0
 
 
+def _lane_segments(lane_ids: np.ndarray, shapes_m: Sequence[np.ndarray]):
+    """The lanes' centre lines as segments: ``(a_m [K, 2], b_m [K, 2], lane [K], geom_len_m
+    [L])``, zero-length segments dropped (a zero-length lane keeps one degenerate segment).
+    A loop over lanes, once, at build time."""
+    a_parts, b_parts, lane_parts = [], [], []
+    geom_len = np.zeros(len(shapes_m))
+    for i, shape in enumerate(shapes_m):
+        pts = np.asarray(shape, dtype=np.float64)[:, :2]
+        if pts.shape[0] < 2:
+            raise IclError(f"lane {lane_ids[i]!r} has fewer than 2 shape points")
+        seg_len = np.hypot(*(pts[1:] - pts[:-1]).T)
+        geom_len[i] = seg_len.sum()
+        keep = seg_len > 0
+        if not keep.any():  # a zero-length lane: keep one degenerate segment
+            keep[0] = True
+        a_parts.append(pts[:-1][keep])
+        b_parts.append(pts[1:][keep])
+        lane_parts.append(np.full(int(keep.sum()), i, dtype=np.int64))
+    return np.concatenate(a_parts), np.concatenate(b_parts), np.concatenate(lane_parts), geom_len
+
+
+def _lane_positions(seg_len: np.ndarray, seg_lane: np.ndarray) -> np.ndarray:
+    """[K] the geometric distance along its lane of each segment's start (segments of a
+    lane consecutive, in order)."""
+    cum = np.cumsum(seg_len)
+    start = np.r_[0, np.flatnonzero(np.diff(seg_lane)) + 1]
+    first_of_lane = np.repeat(start, np.diff(np.r_[start, len(seg_len)]))
+    return cum - seg_len - (cum[first_of_lane] - seg_len[first_of_lane])
+
+
 class LaneMap:
     """Lane centre lines as segments + a k-d tree over bounded-length pieces.
 
@@ -192,40 +222,24 @@ class LaneMap:
         self.oneway = np.zeros(n_lanes, bool) if oneway is None else np.asarray(oneway, dtype=bool).copy()
         self.opposite_edge = np.asarray([""] * n_lanes if opposite_edge is None else opposite_edge, dtype=str)
 
-        # --- segments (a loop over lanes, once, at build time) ---
-        a_parts, b_parts, lane_parts = [], [], []
-        geom_len = np.zeros(n_lanes)
-        for i, shape in enumerate(shapes_m):
-            pts = np.asarray(shape, dtype=np.float64)[:, :2]
-            if pts.shape[0] < 2:
-                raise IclError(f"lane {self.lane_ids[i]!r} has fewer than 2 shape points")
-            seg_len = np.hypot(*(pts[1:] - pts[:-1]).T)
-            geom_len[i] = seg_len.sum()
-            keep = seg_len > 0
-            if not keep.any():  # a zero-length lane: keep one degenerate segment
-                keep[0] = True
-            a_parts.append(pts[:-1][keep])
-            b_parts.append(pts[1:][keep])
-            lane_parts.append(np.full(int(keep.sum()), i, dtype=np.int64))
+        a, b, seg_lane, geom_len = _lane_segments(self.lane_ids, shapes_m)
         self.length_m = (geom_len.copy() if length_m is None
                          else np.asarray(length_m, dtype=np.float64).copy())
         self.geom_factor = np.where(geom_len > 0, self.length_m / np.where(geom_len > 0, geom_len, 1.0), 1.0)
-
-        self.seg_a_m = np.concatenate(a_parts)
-        self.seg_b_m = np.concatenate(b_parts)
-        self.seg_lane = np.concatenate(lane_parts)
+        self.seg_a_m, self.seg_b_m, self.seg_lane = a, b, seg_lane
         d = self.seg_b_m - self.seg_a_m
         seg_len = np.hypot(d[:, 0], d[:, 1])
-        # lane position at seg_a: cumulative geometric length within the lane, scaled
-        cum = np.cumsum(seg_len)
-        start = np.r_[0, np.flatnonzero(np.diff(self.seg_lane)) + 1]
-        first_of_lane = np.repeat(start, np.diff(np.r_[start, len(seg_len)]))
-        geo_s0 = cum - seg_len - (cum[first_of_lane] - seg_len[first_of_lane])
-        self.seg_s0_m = geo_s0 * self.geom_factor[self.seg_lane]
+        self.seg_s0_m = _lane_positions(seg_len, seg_lane) * self.geom_factor[self.seg_lane]
         self.seg_heading_deg = np.mod(np.degrees(np.arctan2(d[:, 0], d[:, 1])), 360.0)
         self._seg_len_pos = seg_len * self.geom_factor[self.seg_lane]  # length in lane-pos units
+        self._set_gather_tables(d, seg_len)
+        self._set_piece_tree(d, seg_len, piece_m)
+        self._k = max(1, int(k))
+        self.piece_m = float(piece_m)
 
-        # packed table gathered per candidate; last row = sentinel for "no neighbour"
+    def _set_gather_tables(self, d: np.ndarray, seg_len: np.ndarray) -> None:
+        """The per-segment tables the queries gather from (``d`` [K, 2] segment vectors,
+        ``seg_len`` [K]), each with a trailing sentinel row ("no neighbour", "no lane")."""
         n_seg = len(seg_len)
         tab = np.empty((n_seg + 1, 5))
         tab[:n_seg, _AX] = self.seg_a_m[:, 0]
@@ -250,7 +264,9 @@ class LaneMap:
                                np.ascontiguousarray(-np.cos(h)), np.ascontiguousarray(np.sin(h)),
                                np.ascontiguousarray(np.nan_to_num(self._x_width, nan=1.0)))
 
-        # --- pieces of bounded length for the k-d tree ---
+    def _set_piece_tree(self, d: np.ndarray, seg_len: np.ndarray, piece_m: float) -> None:
+        """The k-d tree over pieces of at most ``piece_m`` of the segments (their midpoints)."""
+        n_seg = len(seg_len)
         n_piece = np.maximum(1, np.ceil(seg_len / piece_m)).astype(np.int64)
         piece_seg = np.repeat(np.arange(n_seg), n_piece)
         j = np.arange(len(piece_seg)) - np.repeat(np.cumsum(n_piece) - n_piece, n_piece)
@@ -261,8 +277,6 @@ class LaneMap:
         self._half_m = float(np.max(seg_len / n_piece) / 2.0) * (1 + 1e-12) + 1e-12
         self._tree = cKDTree(mid, balanced_tree=False, compact_nodes=False)
         self._n_piece = len(piece_seg)
-        self._k = max(1, int(k))
-        self.piece_m = float(piece_m)
 
     # ------------------------------------------------------------------ building
     @classmethod
