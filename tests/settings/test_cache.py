@@ -46,10 +46,23 @@ def test_failed_build_leaves_no_entry(tmp_path):
     assert [p.name for p in (tmp_path / "kind").iterdir()] == [".key.lock"]
 
 
-def test_unwritable_cache_is_one_line(tmp_path):
+def test_a_file_where_a_cache_folder_belongs_is_moved_aside_and_the_entry_built(tmp_path):
     (tmp_path / "kind").write_text("a file where a folder should be")
-    with pytest.raises(IclError, match=r"cannot write the cache folder .*kind .*set ICL_SUMO_CACHE"):
-        cached_file(tmp_path / "kind" / "key", "f.txt", _write_hello, what="thing")
+    lines = []
+    path = cached_file(tmp_path / "kind" / "key", "f.txt", _write_hello, what="thing", log=lines.append)
+    assert path.read_text() == "hello\n" and problem_of(path) is None
+    assert lines == [f"cache: {tmp_path / 'kind'} was a file, not a folder; removed it (what it held is rebuilt)"]
+
+
+def test_a_cache_that_cannot_be_written_is_one_line(tmp_path):
+    from icl_sumo.settings.cache import cache_write_error
+
+    (tmp_path / "states").write_text("x")
+    err = cache_write_error(tmp_path / "states" / "deeper", OSError(17, "File exists"))
+    assert str(err) == (f"the cache holds a file where a folder belongs: {tmp_path / 'states'}; remove it (the cache "
+                        f"rebuilds what it held) or set ICL_SUMO_CACHE to another folder")
+    err = cache_write_error(tmp_path, OSError(13, "Permission denied"))
+    assert str(err) == f"cannot write the cache folder {tmp_path} (Permission denied); set ICL_SUMO_CACHE to a writable folder"
 
 
 def _stationary_worker(args):
