@@ -33,7 +33,7 @@ def modules_with_logic(package_dir: Path) -> list[Path]:
     return out
 
 
-def test_files_of(module: Path) -> list[Path]:
+def mirror_paths(module: Path) -> list[Path]:
     """Where the test file of ``module`` (relative to the package) may be:
     ``<folder>/test_<module>.py`` or, for a name shared with another module,
     ``<folder>/test_<folder name>_<module>.py``."""
@@ -42,9 +42,9 @@ def test_files_of(module: Path) -> list[Path]:
 
 
 def untested_modules(package_dir: Path, tests_dir: Path) -> list[Path]:
-    """Modules with logic that have no test file of their own (:func:`test_files_of`)."""
+    """Modules with logic that have no test file of their own (:func:`mirror_paths`)."""
     return [m for m in modules_with_logic(package_dir)
-            if not any((Path(tests_dir) / t).is_file() for t in test_files_of(m))]
+            if not any((Path(tests_dir) / t).is_file() for t in mirror_paths(m))]
 
 
 def duplicate_basenames(tests_dir: Path) -> dict[str, list[Path]]:
@@ -88,7 +88,7 @@ if __name__ == "__main__":
     missing = untested_modules(package, tests_root)
     print(f"{len(missing)} of {len(modules_with_logic(package))} modules with logic have no test file of their own:")
     for m in missing:
-        print(f"  {package.name}/{m}  ->  tests/{test_files_of(m)[0].as_posix()}")
+        print(f"  {package.name}/{m}  ->  tests/{mirror_paths(m)[0].as_posix()}")
     for name, paths in duplicate_basenames(tests_root).items():
         print(f"duplicate basename {name}: {', '.join(map(str, paths))}")
     for p in misplaced_tests(package, tests_root):
