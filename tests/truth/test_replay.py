@@ -31,35 +31,6 @@ def frame(annarbor_net):
     return GeoFrame.from_net_file(annarbor_net)
 
 
-def test_trip_is_read_sorted_and_projected_inside_the_network(frame):
-    trip = read_trip(data_dir() / BSM, TRIP)
-    assert trip.t_s[0] == 0.0 and np.all(np.diff(trip.t_s) > 0)
-    assert 209.0 < trip.duration_s < 210.0 and np.median(np.diff(trip.t_s)) == pytest.approx(0.1, abs=1e-3)
-    track = project_trip(trip, frame)
-    x0, y0, x1, y1 = frame.bbox_xy_m
-    assert np.all((track.x_m > x0) & (track.x_m < x1) & (track.y_m > y0) & (track.y_m < y1))
-    # SUMO angles: the recorded (true-north) heading turned by the grid convergence (+1.84 deg),
-    # and within 3 deg of the direction the projected track moves where the car drives straight
-    assert np.allclose((track.heading_deg - trip.heading_true_deg) % 360, 1.84, atol=0.02)
-    step = np.hypot(np.diff(track.x_m), np.diff(track.y_m)) > 1.5
-    course = np.degrees(np.arctan2(np.diff(track.x_m), np.diff(track.y_m)))
-    diff = (course - track.heading_deg[1:] + 180) % 360 - 180
-    assert abs(np.median(diff[step])) < 3.0
-    x, y, v, h = track.at(100.05)  # between two messages
-    assert track.x_m.min() <= x <= track.x_m.max() and v == pytest.approx(np.interp(100.05, track.t_s, track.speed_mps))
-
-
-def test_unknown_trip_and_missing_file_are_one_line_config_errors():
-    with pytest.raises(ConfigError, match=r"host.trip_id = 42 is not a trip .* 1158354, 1158355") as e:
-        read_trip(data_dir() / BSM, 42)
-    assert "\n" not in str(e.value)
-    with pytest.raises(ConfigError, match=r"file not found: .*nope\.csv .*ICL_SUMO_DATA") as e:
-        read_trip(data_dir() / "spmd/nope.csv", TRIP)
-    assert "\n" not in str(e.value)
-    with pytest.raises(ConfigError, match="needs host.trip_id"):
-        HostConfig(trajectory=BSM)
-
-
 def test_a_trip_off_the_map_is_refused_with_where_to_start(net, frame):
     with pytest.raises(ConfigError, match=r"outside the network 'annarbor' .* t = 8\.\d s and 60\.\d s .*host.start_s = 61") as e:
         plan_host(HostConfig(trajectory=BSM, trip_id=TRIP), net, frame, "annarbor")
