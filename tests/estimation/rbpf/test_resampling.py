@@ -1,0 +1,74 @@
+"""The fast filter's stage ``icl_sumo.estimation.rbpf.resampling``: systematic resampling of many
+filters at once and the resampling stage of a bank. Small hand-made arrays, no lane map (split
+from tests/estimation/test_rbpf_stages.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+from icl_sumo.estimation.rbpf import (
+    RESAMPLERS,
+    BankState,
+    PairStates,
+    PairStore,
+    draw_ancestors,
+    normalise_log_weights,
+    resample_filters,
+    systematic_draws,
+    systematic_indices,
+)
+
+
+def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
+    st = BankState(p, 5.0)
+    rng = np.random.default_rng(seed)
+    st.set_satellites(list(prn), None, rng)
+    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
+    return st, rng
+
+
+def _pair_states(keys, p, t_s=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    k = len(keys)
+    return PairStates(np.asarray(keys, np.uint64), rng.normal(size=(k, p, 2)), np.tile(np.eye(2), (k, 1, 1)),
+                      rng.normal(size=(k, p)), np.zeros(k, bool), np.full(k, t_s), np.zeros(k, np.uint64))
+
+
+def test_systematic_draws_equal_the_one_filter_draws_row_by_row():
+    rng = np.random.default_rng(2)
+    lw = normalise_log_weights(rng.normal(0, 2, (5, 30)))
+    np.testing.assert_allclose(logsumexp(lw, axis=1), 0.0, atol=1e-12)  # weights sum to 1
+    n = np.array([3, 0, 30, 1, 7])
+    u = rng.random(5)
+    flat = systematic_draws(lw, n, u)
+    assert flat.size == n.sum()
+    for f, part in enumerate(np.split(flat, np.cumsum(n)[:-1])):
+        np.testing.assert_array_equal(part, systematic_indices(lw[f], n[f], u[f]))
+    assert "systematic" in RESAMPLERS
+    a = draw_ancestors(lw, np.random.default_rng(3))
+    np.testing.assert_array_equal(a, RESAMPLERS["systematic"](lw, np.random.default_rng(3).random(5)))
+    assert (np.diff(a, axis=1) >= 0).all() and a.min() >= 0 and a.max() < 30
+
+
+def test_resampling_only_the_degenerate_filters_keeps_counts_and_moves_the_stored_states():
+    st, rng = _state(n_filters=3, p=8)
+    lw = np.zeros((3, 8))
+    lw[1, 2] = 50.0  # filter 1: all weight on particle 2
+    st.log_w = normalise_log_weights(lw)
+    bias = st.bias_m.copy()
+    store = PairStore(8)
+    store.rows = np.array([1, 0, 1])
+    store.states = _pair_states([10, 11, 12], 8)
+    mu0 = store.states.mu.copy()
+    mask = resample_filters(st, store, 0.5, rng)
+    assert mask.tolist() == [False, True, False]
+    assert st.bias_m.shape == bias.shape  # particle counts kept
+    assert np.array_equal(st.bias_m[1], np.repeat(bias[1, 2][None], 8, axis=0))
+    assert np.array_equal(st.bias_m[[0, 2]], bias[[0, 2]])
+    np.testing.assert_allclose(np.exp(st.log_w).sum(axis=1), 1.0)
+    assert np.allclose(st.log_w[1], -np.log(8))
+    assert np.array_equal(store.states.mu[0], np.repeat(mu0[0, 2][None], 8, axis=0))  # filter 1's pairs follow
+    assert np.array_equal(store.states.mu[2], np.repeat(mu0[2, 2][None], 8, axis=0))
+    assert np.array_equal(store.states.mu[1], mu0[1])  # filter 0's pair untouched
+
