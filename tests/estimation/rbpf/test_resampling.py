@@ -18,6 +18,7 @@ from icl_sumo.estimation.rbpf import (
     systematic_draws,
     systematic_indices,
 )
+from icl_sumo.estimation.rbpf.resampling import effective_sample_size, systematic_resample
 
 
 def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
@@ -72,3 +73,28 @@ def test_resampling_only_the_degenerate_filters_keeps_counts_and_moves_the_store
     assert np.array_equal(store.states.mu[2], np.repeat(mu0[2, 2][None], 8, axis=0))
     assert np.array_equal(store.states.mu[1], mu0[1])  # filter 0's pair untouched
 
+
+
+def test_normalised_weights_sum_to_one_and_ess_spans_one_to_p():
+    log_w = normalise_log_weights(np.array([[0.0, 0.0, 0.0, 0.0], [0.0, -np.inf, -np.inf, -np.inf],
+                                            [700.0, 701.0, 699.0, 700.5]]))  # no overflow at large logs
+    np.testing.assert_allclose(np.exp(log_w).sum(axis=1), 1.0)
+    ess = effective_sample_size(log_w)
+    np.testing.assert_allclose(ess[:2], [4.0, 1.0])
+    assert 1.0 < ess[2] < 4.0
+
+
+def test_systematic_resampling_keeps_each_particle_in_proportion_to_its_weight():
+    rng = np.random.default_rng(5)
+    w = np.array([0.5, 0.25, 0.125, 0.125, 0.0])
+    log_w = np.log(np.where(w > 0, w, 1e-300))[None].repeat(2000, axis=0)
+    idx = systematic_resample(normalise_log_weights(log_w), rng.random(2000))
+    assert idx.shape == (2000, 5) and np.all(np.diff(idx, axis=1) >= 0)  # sorted per row
+    counts = np.stack([(idx == k).sum(axis=1) for k in range(5)], axis=1)
+    # systematic: each count is floor or ceil of P w, and the mean is P w (unbiased)
+    assert np.all(np.abs(counts - 5 * w) < 1.0) and counts[:, 4].max() == 0
+    np.testing.assert_allclose(counts.mean(axis=0), 5 * w, atol=0.05)
+    # seeded: the same uniforms give the same ancestors
+    a = draw_ancestors(log_w[:3], np.random.default_rng(9))
+    np.testing.assert_array_equal(a, draw_ancestors(log_w[:3], np.random.default_rng(9)))
+    assert set(RESAMPLERS) == {"systematic"}

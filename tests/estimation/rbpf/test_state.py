@@ -15,6 +15,7 @@ from icl_sumo.estimation.rbpf import (
     normalise_log_weights,
     prior_draws,
 )
+from icl_sumo.estimation.rbpf.state import prior_sigmas
 
 
 def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
@@ -63,3 +64,23 @@ def test_aligned_columns_draw_new_columns_like_a_prior_draw_of_their_shape():
     assert np.array_equal(out[..., 0], bias[..., 1])
     np.testing.assert_array_equal(out[..., 1:], prior_draws(sig[1:], (2, 3, 2), np.random.default_rng(5)))
 
+
+
+def test_prior_sigmas_take_the_positive_given_values_and_refuse_a_wrong_count():
+    np.testing.assert_array_equal(prior_sigmas([1, 2, 3], None, 5.0), [5.0, 5.0, 5.0])
+    np.testing.assert_array_equal(prior_sigmas([1, 2, 3], [2.0, np.nan, -1.0], 5.0), [2.0, 5.0, 5.0])
+    with pytest.raises(IclError, match=r"^2 prior sigmas for 3 satellites; fix: one per satellite$"):
+        prior_sigmas([1, 2, 3], [1.0, 2.0], 5.0)
+
+
+def test_duplicate_satellites_keys_and_bad_parents_are_refused():
+    st, rng = _state()
+    with pytest.raises(IclError, match=r"duplicate PRNs in the step's satellite list \[3, 3\]"):
+        st.set_satellites([3, 3], None, rng)
+    with pytest.raises(IclError, match="duplicate filter keys"):
+        st.set_filters(["a", "a"], None, rng)
+    with pytest.raises(IclError, match="one parent per key"):
+        st.set_filters(["a", "b"], [0], rng)
+    with pytest.raises(IclError, match="parent row out of range"):
+        st.set_filters(["a"], [3], rng)
+    assert st.keys == ["f0", "f1", "f2"]  # a refused call changes nothing
