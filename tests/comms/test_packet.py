@@ -1,0 +1,31 @@
+"""The size of one DSRC packet by field, by what the receiving mechanism needs."""
+
+from __future__ import annotations
+
+import pytest
+
+from icl_sumo.comms.packet import FIX_BYTES, HEADER_BYTES, packet_bytes
+
+
+def test_a_fix_only_packet():
+    b = packet_bytes(8, 200)
+    assert b == {"header": 12, "fix": 36, "satellites": 9, "total": 57}
+    assert HEADER_BYTES == 12 and FIX_BYTES == 36
+
+
+def test_the_exact_filters_pseudo_ranges_and_icls_particles():
+    assert packet_bytes(8, 200, pseudo_ranges=True)["pseudo_ranges"] == 8 * 12
+    icl = packet_bytes(8, 200, particles=True)
+    assert icl["particles"] == 200 * 8 * 4 + 200 * 4 and icl["degree"] == 2 and icl["estimate"] == 32
+    assert "consensus" not in icl and icl["total"] == 57 + 2 + 32 + 7200
+    varmin = packet_bytes(8, 200, particles=True, consensus=True)
+    assert varmin["total"] - icl["total"] == 32  # the consensus state, S float32
+    assert packet_bytes(8, 200, consensus=True) == packet_bytes(8, 200)  # consensus rides on the particles
+
+
+@pytest.mark.parametrize("n_sats, n_particles", [(4, 2), (12, 500), (0, 0)])
+def test_total_is_the_sum_of_the_fields_and_grows_with_the_particles(n_sats, n_particles):
+    b = packet_bytes(n_sats, n_particles, pseudo_ranges=True, particles=True, consensus=True)
+    assert b["total"] == sum(v for k, v in b.items() if k != "total")
+    more = packet_bytes(n_sats, n_particles + 10, particles=True)["particles"]
+    assert more - packet_bytes(n_sats, n_particles, particles=True)["particles"] == 10 * 4 * (n_sats + 1)
