@@ -1,4 +1,5 @@
-"""Signals: SIGTERM stops like Ctrl-C; signals wait while a run writes its last files."""
+"""Signals: SIGTERM stops like Ctrl-C; signals wait while a run writes its last files (the first
+three tests moved from test_run_endings.py)."""
 
 from __future__ import annotations
 
@@ -15,15 +16,35 @@ def _send(sig):
     os.kill(os.getpid(), sig)
 
 
-def test_sigterm_raises_terminated_inside_and_the_old_handler_returns_after():
+def test_held_signals_wait_and_are_redelivered():
+    with pytest.raises(KeyboardInterrupt):
+        with HeldSignals() as held:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C: still held
+            assert held.pending == [signal.SIGINT, signal.SIGINT] and held.name() == "SIGINT"
+            done = True
+        assert done
+        held.redeliver()
+
+
+def test_released_lets_ctrl_c_through_and_holds_again():
+    with HeldSignals() as held:
+        with pytest.raises(KeyboardInterrupt):
+            with held.released():
+                os.kill(os.getpid(), signal.SIGINT)  # the handler runs as os.kill returns
+        os.kill(os.getpid(), signal.SIGINT)
+        assert held.pending == [signal.SIGINT]
+
+
+def test_sigterm_raises_terminated_with_exit_code_143():
     before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(Terminated) as e:
+    with pytest.raises(Terminated) as exc:
         with sigterm_raises():
-            _send(signal.SIGTERM)
-    assert isinstance(e.value, KeyboardInterrupt)  # cleans up like Ctrl-C
-    assert exit_code(e.value) == 143 and signal_name(e.value) == "SIGTERM"
-    assert exit_code(KeyboardInterrupt()) == 130 and signal_name(KeyboardInterrupt()) == "SIGINT"
-    assert signal.getsignal(signal.SIGTERM) is before
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert exit_code(exc.value) == 143 and exit_code(KeyboardInterrupt()) == 130
+    assert isinstance(exc.value, KeyboardInterrupt)  # cleans up like Ctrl-C
+    assert signal_name(exc.value) == "SIGTERM" and signal_name(KeyboardInterrupt()) == "SIGINT"
+    assert signal.getsignal(signal.SIGTERM) == before
 
 
 def test_held_signals_are_recorded_released_on_demand_and_redelivered():

@@ -1,17 +1,15 @@
 """How a run ends when things go wrong after it started: fixes that vanish midway are
-reported (manifest and printout); signals held while the last files are written."""
+reported (manifest and printout). The signals held while the last files are written:
+test_interrupts.py."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import signal
 
 import numpy as np
 import pytest
 
-from icl_sumo.experiment.interrupts import HeldSignals, Terminated, exit_code, sigterm_raises
 from icl_sumo.settings import PROJECT_ROOT
 
 CROSSROAD = PROJECT_ROOT / "scenarios" / "crossroad4"
@@ -51,32 +49,3 @@ def test_a_run_with_fixes_throughout_has_no_warning(tmp_path, isolated_cache):
     out = run.run_scenario(sc, tmp_path / "run", progress=False, log=lambda _m: None)
     manifest = json.loads((out / "manifest.json").read_text())
     assert "no_fix" not in manifest and "warnings" not in manifest
-
-
-def test_held_signals_wait_and_are_redelivered():
-    with pytest.raises(KeyboardInterrupt):
-        with HeldSignals() as held:
-            os.kill(os.getpid(), signal.SIGINT)
-            os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C: still held
-            assert held.pending == [signal.SIGINT, signal.SIGINT] and held.name() == "SIGINT"
-            done = True
-        assert done
-        held.redeliver()
-
-
-def test_released_lets_ctrl_c_through_and_holds_again():
-    with HeldSignals() as held:
-        with pytest.raises(KeyboardInterrupt):
-            with held.released():
-                os.kill(os.getpid(), signal.SIGINT)  # the handler runs as os.kill returns
-        os.kill(os.getpid(), signal.SIGINT)
-        assert held.pending == [signal.SIGINT]
-
-
-def test_sigterm_raises_terminated_with_exit_code_143():
-    before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(Terminated) as exc:
-        with sigterm_raises():
-            os.kill(os.getpid(), signal.SIGTERM)
-    assert exit_code(exc.value) == 143 and exit_code(KeyboardInterrupt()) == 130
-    assert signal.getsignal(signal.SIGTERM) == before
