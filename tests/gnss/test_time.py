@@ -72,3 +72,16 @@ def test_week_tow_of_arrays_and_calendar_stamps():
     utc = datetime(2015, 10, 7, 12, 0, tzinfo=UTC)
     gps_stamp = np.datetime64((utc + timedelta(seconds=17)).replace(tzinfo=None), "ns")
     assert float(gps_datetime_to_s(gps_stamp)) == utc_to_gps_s(utc)
+
+
+# moved from test_simulator.py
+def test_gps_time():
+    assert leap_seconds(datetime(2015, 10, 7, tzinfo=timezone.utc)) == 17
+    assert leap_seconds(datetime(2017, 1, 1, tzinfo=timezone.utc)) == 18
+    t = utc_to_gps_s("2015-10-07T07:30:00-04:00")
+    assert t == utc_to_gps_s("2015-10-07T11:30:00Z")
+    week, tow = week_tow(t)
+    assert week == 1865 and tow == 3 * 86400 + 11.5 * 3600 + 17
+    assert gps_s_to_utc(t) == parse_utc("2015-10-07T11:30:00Z")
+    with pytest.raises(ConfigError, match="gnss.start_utc"):
+        parse_utc("yesterday")
