@@ -46,3 +46,14 @@ def test_process_noise_matches_a_simulated_clock():
 def test_shape_follows_dt_and_zero_interval_has_no_noise():
     assert clock_process_noise(np.ones((3, 4)), H0_S, H_2).shape == (3, 4, 2, 2)
     assert np.all(clock_process_noise(0.0, H0_S, H_2) == 0.0)
+
+
+# moved from test_receiver.py
+def test_clock_process_noise_matches_the_allan_model():
+    """S_b = c^2 h0 / 2, S_d = 2 pi^2 c^2 h_-2: a TCXO's 1 s bias variance is ~0.009 m^2."""
+    c = 299792458.0
+    q = clock_process_noise(np.array([1.0, 2.0]), 2e-19, 2e-20)
+    sb, sd = c**2 * 2e-19 / 2, c**2 * 2 * np.pi**2 * 2e-20
+    assert q.shape == (2, 2, 2)
+    assert np.isclose(q[0, 0, 0], sb + sd / 3) and np.isclose(q[1, 1, 1], 2 * sd)
+    assert np.allclose(q[..., 0, 1], q[..., 1, 0])
