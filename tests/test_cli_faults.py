@@ -16,7 +16,9 @@ Cases fail before SUMO starts where they can; the others run the crossroad for 1
 with signals, and a few others, run ``python -m icl_sumo`` in a subprocess; the rest go
 through ``icl_sumo.cli.main`` in this process (same code path, no interpreter start-up).
 Cases that need a read-only or a small disk mount a tmpfs and are skipped where that is not
-allowed.
+allowed. The cases that run SUMO, a subprocess or a signal are marked ``slow`` (:func:`_params`),
+but for one full short run and one Ctrl-C: the default suite (``-m "not slow"``) keeps those and
+every case that fails before SUMO starts.
 """
 
 from __future__ import annotations
@@ -704,7 +706,38 @@ def _run_in_process(ctx: Ctx, case: Case, monkeypatch, capsys) -> tuple[int, lis
     return rc, lines, captured.err
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+#: Cases that start SUMO or netconvert (a run, a warm-up, a network build or plot) though
+#: they go through main() in this process: with the signal and subprocess cases they are
+#: ``slow`` (``python -m pytest`` runs them; ``-m "not slow"`` leaves them out).
+RUNS_SUMO = {
+    "interrupted sweep resumed", "sweep resumed with other settings",
+    "lane map truncated", "network truncated", "network edited (same size)", "network build repairs a truncated net",
+    "warm-up state truncated", "route file truncated", "checksum file deleted", "cache entry replaced by a file",
+    "a cache folder of one kind replaced by a file", "bad OSM file",
+    "bad SUMO option value (warm-up fails)", "bad SUMO option value (SUMO does not start)", "unknown SUMO option",
+    "no vehicle ever connected", "every GNSS error at its upper bound",
+    "moved range key below the default effective range",
+    "network plot into a folder", "network plot without extension",
+}
+#: The default suite keeps one full short run and one Ctrl-C of a run (a subprocess) of those.
+DEFAULT_SUITE = {"largest seed", "Ctrl-C during the run"}
+
+
+def _params(cases):
+    """The table as pytest parameters: a case that runs SUMO, runs in a subprocess or sends
+    a signal is marked ``slow`` unless it is one of :data:`DEFAULT_SUITE`."""
+    def slow(c):
+        return c.id not in DEFAULT_SUITE and bool(c.signals or c.subprocess or c.id in RUNS_SUMO)
+    return [pytest.param(c, id=c.id, marks=pytest.mark.slow) if slow(c) else pytest.param(c, id=c.id) for c in cases]
+
+
+def test_the_slow_and_default_lists_name_cases_of_the_table():
+    ids = {c.id for c in CASES}
+    assert len(ids) == len(CASES)  # ids are unique
+    assert RUNS_SUMO <= ids and DEFAULT_SUITE <= ids, (RUNS_SUMO | DEFAULT_SUITE) - ids
+
+
+@pytest.mark.parametrize("case", _params(CASES))
 def test_cli_fault(case: Case, tmp_path, prepared_cache, monkeypatch, capsys):
     ctx = _ctx(tmp_path, prepared_cache)
     try:
@@ -729,6 +762,7 @@ def test_cli_fault(case: Case, tmp_path, prepared_cache, monkeypatch, capsys):
             subprocess.run(["umount", mount], capture_output=True)
 
 
+@pytest.mark.slow
 def test_concurrent_runs_on_one_empty_cache_agree_byte_for_byte(tmp_path):
     """Two runs at once on an empty cache: both build (or wait for) the same entries, both
     complete, and their tables are byte-identical (also to a third, later rerun)."""
