@@ -87,8 +87,10 @@ if __name__ == "__main__":
     tests_root = Path(sys.argv[2]) if len(sys.argv) > 2 else ROOT / "tests"
     missing = untested_modules(package, tests_root)
     print(f"{len(missing)} of {len(modules_with_logic(package))} modules with logic have no test file of their own:")
+    names = [m.name for m in modules_with_logic(package)]
     for m in missing:
-        print(f"  {package.name}/{m}  ->  tests/{mirror_paths(m)[0].as_posix()}")
+        shared = names.count(m.name) > 1 and m.parent.name  # a name two modules have: the folder's prefix
+        print(f"  {package.name}/{m}  ->  tests/{mirror_paths(m)[1 if shared else 0].as_posix()}")
     for name, paths in duplicate_basenames(tests_root).items():
         print(f"duplicate basename {name}: {', '.join(map(str, paths))}")
     for p in misplaced_tests(package, tests_root):
