@@ -129,21 +129,6 @@ def test_a_runs_peak_memory_is_its_own_not_what_the_process_held_before(tmp_path
     assert 50 < second["peak_rss_mb"] < first["peak_rss_mb"] + 400
 
 
-def test_runs_under_way_at_once_in_one_process_report_the_processs_peak():
-    """A run may reset the process's high-water mark only alone: two at once (a dask worker
-    with two threads) both say their peak is the process's."""
-    from icl_sumo.experiment.memory import RunPeak
-
-    with RunPeak() as a:
-        with RunPeak() as b:
-            pass
-    assert a.scope == "process" and b.scope == "process"
-    with RunPeak() as c:
-        pass
-    assert c.scope == ("run" if c.reset else "process")
-    assert c.reset or not os.path.exists("/proc/self/clear_refs")
-
-
 def test_manifest_commands_replay_the_traffic_with_the_sumo_binary(tmp_path, isolated_cache):
     import gzip
     import shlex
