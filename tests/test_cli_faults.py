@@ -715,7 +715,7 @@ RUNS_SUMO = {
     "warm-up state truncated", "route file truncated", "checksum file deleted", "cache entry replaced by a file",
     "a cache folder of one kind replaced by a file", "bad OSM file",
     "bad SUMO option value (warm-up fails)", "bad SUMO option value (SUMO does not start)", "unknown SUMO option",
-    "no vehicle ever connected", "every GNSS error at its upper bound",
+    "no vehicle ever connected", "every GNSS error at its upper bound", "disk full during the run",
     "moved range key below the default effective range",
     "network plot into a folder", "network plot without extension",
 }

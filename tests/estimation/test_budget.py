@@ -65,6 +65,7 @@ def test_the_bank_draws_each_satellite_from_its_own_prior(grid_lane_map):
         bank.set_satellites([3, 7], prior_sigma_m=[1.0, 2.0, 3.0])
 
 
+@pytest.mark.slow
 def test_the_runner_hands_the_budget_to_the_filters_only_when_asked(grid_lane_map):
     ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
     sc = make_scenario(grid_lane_map, np.r_[ew[[0, 3]], ns[[1, 4]]], n_epochs=3, seed=2)

@@ -36,6 +36,7 @@ def _nees(sc, k, est):
 
 
 # ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_standing_cars_posterior_does_not_shrink_below_what_its_road_supports(divided_road):
     """One car standing alone on a one-lane one-way street for 300 s, its receiver's errors
     correlated over 30 s (multipath). Its lane says where it is across the street (uniform
@@ -169,6 +170,7 @@ def test_a_moving_car_is_matched_to_the_lanes_of_its_own_direction(divided_road)
 
 
 # ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_95_percent_ellipse_covers_the_truth_about_95_percent_of_the_time(grid_lane_map):
     ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
     cover = {"centralized": [], "decentralized": []}
@@ -234,6 +236,7 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
 
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason="known limit (README Known limits): standing cars at a crossroad can settle in a wrong-lane "
                    "mode chosen at the first updates (seeds 1 and 4); see docs/results.md")
 def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map):

@@ -52,6 +52,7 @@ def test_without_neighbours_icl_is_decentralized_to_the_bit(grid_lane_map):
         assert np.all(b.fused_share == 0.0)
 
 
+@pytest.mark.slow
 def test_on_a_one_way_ring_icl_beats_decentralized_and_approaches_centralized(grid_lane_map):
     """Each car hears only the next: its own filter sees two roads, fusion passes the rest on."""
     mechs = ("raw", "centralized", "decentralized", "icl:max_degree", "icl:varmin")

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from icl_sumo.estimation.mechanism import StepContext
 from icl_sumo.estimation.raw import RawMechanism, raw_covariance
@@ -13,6 +14,7 @@ from icl_sumo.gnss.simulator import GnssSimulator, raw_fixes
 from icl_sumo.network.geo import GeoFrame
 
 
+@pytest.mark.slow
 def test_raws_covariance_holds_the_common_errors_and_its_ellipse_the_truth():
     """Raw's 95 % ellipse (the receiver's own covariance plus the budget mapped to the
     position) holds the true fix about 95 % of the time; the receiver's covariance alone,

@@ -105,6 +105,7 @@ def test_without_road_constraints_no_improvement(grid_lane_map, crossing):
 # ---------------------------------------------------------------------------------------
 # (e) direction diversity: crossing roads beat parallel roads
 # ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_crossing_roads_beat_parallel_roads(grid_lane_map):
     cross, par = [], []
     for seed in (1, 2, 4):

@@ -32,6 +32,7 @@ def _overall(tmp_path, seed: int, use_road: bool) -> dict:
     return s.to_dict()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 4])
 def test_road_constraints_remove_most_of_the_common_error(tmp_path, isolated_cache, seed):
     on = _overall(tmp_path, seed, True)

@@ -51,6 +51,7 @@ set = ['estimation.mechanisms=["raw", "decentralized"]']
 """
 
 
+@pytest.mark.slow
 def test_a_study_runs_its_arms_and_writes_intervals_host_and_channel_figures(tmp_path, isolated_cache):
     """Each arm is a sweep in its own folder; study_table.csv holds, per arm x cell x
     mechanism x metric, the mean over the seeds' values and its t-interval; the host's

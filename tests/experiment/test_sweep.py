@@ -17,6 +17,7 @@ CROSSROAD = PROJECT_ROOT / "scenarios" / "crossroad4"
 SETS = ["sumo.duration_s=2.0", 'estimation.mechanisms=["raw"]']
 
 
+@pytest.mark.slow
 def test_sweep_on_dask_workers_and_resume(tmp_path, isolated_cache):
     out = tmp_path / "sw"
     table = sweep(CROSSROAD, [0.5, 1.0], [1, 2], out, overrides=SETS, workers=2, progress=False, log=lambda m: None)
@@ -62,6 +63,7 @@ def test_sweep_rejects_bad_grid_before_writing(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_a_grid_over_any_setting_with_intervals_over_seeds(tmp_path, isolated_cache):
     """``grid`` takes any setting: the product of its values x seeds runs, each cell in a
     folder named by its values; sweep_stats.csv has, per cell x mechanism x statistic, the
@@ -198,6 +200,7 @@ def test_a_complete_run_whose_summary_is_lost_is_run_again(tmp_path, isolated_ca
     assert (out / "pen1_seed1.unfinished-1").is_dir() and summary.is_file() and len(table) == 1
 
 
+@pytest.mark.slow
 def test_a_user_error_in_a_worker_is_one_line_without_its_traceback(tmp_path, isolated_cache, capfd):
     from icl_sumo.experiment.sweep import RunsFailed
 

@@ -75,6 +75,7 @@ def test_unknown_network(tmp_path):
         ensure_network("atlantis", cache_root=tmp_path)
 
 
+@pytest.mark.slow
 def test_annarbor_build_figures(tmp_path):
     net = ensure_network("annarbor", cache_root=tmp_path)
     info = network_info(net)

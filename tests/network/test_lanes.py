@@ -259,7 +259,7 @@ def _particle_clouds(lm, seed, n_veh=120, n_pts=150):
     return xy
 
 
-@pytest.mark.parametrize("which", ["annarbor", "plymouth"])
+@pytest.mark.parametrize("which", [pytest.param("annarbor", marks=pytest.mark.slow), "plymouth"])
 def test_nearest_grouped_is_nearest(which, annarbor_net, plymouth_net):
     from icl_sumo.estimation.mapmatch import road_log_likelihood
 
@@ -327,6 +327,7 @@ def test_segments_near_matches_brute_force(plymouth_net):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_cached_lane_map_equals_the_one_read_from_the_net(annarbor_net, tmp_path):
     from icl_sumo.network.lanes import LaneMap
 

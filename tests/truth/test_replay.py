@@ -71,6 +71,7 @@ def test_host_drives_in_sumo_with_its_recorded_truth_and_leaves_when_the_trip_en
     assert set(table["edge_id"]) <= set(plan.route.edges) | set(plan.route.beyond) | {e for e in table["edge_id"] if e.startswith(":")}
 
 
+@pytest.mark.slow
 def test_run_records_the_host_with_its_recorded_truth(tmp_path, isolated_cache):
     from icl_sumo.experiment.run import run_scenario
     from icl_sumo.scenario import load_scenario
