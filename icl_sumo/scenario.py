@@ -51,6 +51,27 @@ MOVED_KEYS = {
     "gnss.kf_accel_psd_m2_s3": "gnss.receiver.accel_psd_m2_s3",
     "gnss.kf_clock_h0": "gnss.receiver.clock_h0",
     "gnss.kf_clock_h_2": "gnss.receiver.clock_h_2",
+    # [estimation] split into [estimation.road], [estimation.recovery], [estimation.compute]
+    "estimation.use_road": "estimation.road.enabled",
+    "estimation.likelihood_floor": "estimation.road.likelihood_floor",
+    "estimation.road_conditioning": "estimation.road.conditioning",
+    "estimation.standing_speed_mps": "estimation.road.standing_speed_mps",
+    "estimation.state_memory_s": "estimation.road.state_memory_s",
+    "estimation.match_max_dist_m": "estimation.road.match_max_dist_m",
+    "estimation.min_cross_sigma_m": "estimation.road.min_cross_sigma_m",
+    "estimation.map_sigma_m": "estimation.road.map_sigma_m",
+    "estimation.use_heading": "estimation.road.use_heading",
+    "estimation.heading_min_speed_mps": "estimation.road.heading_min_speed_mps",
+    "estimation.heading_tol_deg": "estimation.road.heading_tol_deg",
+    "estimation.recovery_fraction": "estimation.recovery.fraction",
+    "estimation.recovery_sigma_m": "estimation.recovery.sigma_m",
+    "estimation.recovery_trigger": "estimation.recovery.trigger",
+    "estimation.recovery_updates": "estimation.recovery.updates",
+    "estimation.recovery_burst_fraction": "estimation.recovery.burst_fraction",
+    "estimation.recovery_burst_sigma_m": "estimation.recovery.burst_sigma_m",
+    "estimation.compiled_kernels": "estimation.compute.compiled_kernels",
+    "estimation.store_float32": "estimation.compute.store_float32",
+    "estimation.update_block_points": "estimation.compute.update_block_points",
 }
 
 

@@ -5,7 +5,7 @@
 2. The fast filter under decentralized loads, one bank step: the rush-hour-like load
    (F filters x M members x P particles, default 150 x 31 x 200) and a realistic 10%
    penetration load (F filters of 1..4 members). Each with the compiled road measurement
-   (the default) and with its numpy reference (``estimation.compiled_kernels = false``)
+   (the default) and with its numpy reference (``estimation.compute.compiled_kernels = false``)
    on copies of the same bank, their ratio, and how far their weights differ (rounding
    only); and the lane-map queries alone (plain ``nearest`` against ``nearest_grouped``).
 
@@ -117,7 +117,7 @@ def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, 
     for _ in range(5):  # warm-up (the first update conditions the fresh filters)
         bank.step(0.1, host, member, fi)
     old = copy.deepcopy(bank)
-    old.config = dataclasses.replace(cfg, compiled_kernels=False)  # the numpy reference
+    old.config = dataclasses.replace(cfg, compute=dataclasses.replace(cfg.compute, compiled_kernels=False))  # the numpy reference
     t_new = _time_bank(bank, host, member, fi, repeat)
     t_old = _time_bank(old, host, member, fi, repeat)
     same = float(np.max(np.abs(np.exp(bank.log_w) - np.exp(old.log_w))))
@@ -126,9 +126,9 @@ def bench_decentralized(lane_map, label: str, n_particles: int, n_filters: int, 
     tq_old, tq_new = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        lane_map.nearest(xy[..., 0], xy[..., 1], max_dist_m=cfg.match_max_dist_m)
+        lane_map.nearest(xy[..., 0], xy[..., 1], max_dist_m=cfg.road.match_max_dist_m)
         t1 = time.perf_counter()
-        lane_map.nearest_grouped(xy[..., 0], xy[..., 1], grp, max_dist_m=cfg.match_max_dist_m)
+        lane_map.nearest_grouped(xy[..., 0], xy[..., 1], grp, max_dist_m=cfg.road.match_max_dist_m)
         tq_old.append(t1 - t0)
         tq_new.append(time.perf_counter() - t1)
     k = len(host)

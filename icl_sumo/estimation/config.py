@@ -6,17 +6,153 @@ satellites, a random-walk prediction, a road likelihood floored so that one off-
 vehicle cannot zero every particle, systematic resampling when the effective sample size
 falls below half the particle count. Who cooperates with whom (range, neighbours) is the
 channel's business: ``[dsrc]``, :class:`icl_sumo.comms.config.DsrcConfig`.
+
+The section has three sub-sections, so that a key says what it is about:
+
+* ``[estimation]`` itself: the filter model (mechanisms, particles, the prior and the
+  prediction of the common errors, the fix-error model, resampling, the update rate);
+* ``[estimation.road]`` (:class:`RoadConfig`): the road as a measurement (lane matching,
+  the likelihood floor, the map's error, road conditioning and the members' stored
+  states, the heading rule);
+* ``[estimation.recovery]`` (:class:`RecoveryConfig`): the particles redrawn to recover a
+  lost mode (every update, and in bursts);
+* ``[estimation.compute]`` (:class:`ComputeConfig`): how it is computed (compiled loops,
+  blocks, float32 stored states), which changes no answer beyond rounding.
+
+The keys of the former flat section (``estimation.recovery_fraction``, ...) moved there
+(:data:`icl_sumo.scenario.MOVED_KEYS`: ``estimation.recovery.fraction``, ...).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..config import Choices, param
 from ..errors import ConfigError
 from . import registry
 
 FILTER_KINDS = ("fast", "exact")
+
+
+@dataclass(frozen=True)
+class RoadConfig:
+    """The road as a measurement (``[estimation.road]``): lane matching, its likelihood, the
+    members' road-conditioned states, the heading rule."""
+
+    enabled: bool = param(True, doc="apply the road (lane) likelihood; off = innovation likelihood only")
+    likelihood_floor: float = param(
+        1e-3, lo=1e-300, hi=1.0, doc="floor of each vehicle's road likelihood (one off-map car cannot zero all)"
+    )
+    # The road as a measurement of each member's state, not a weight applied again and
+    # again: each filter keeps, per member and particle, the estimate of that member's fix
+    # error conditioned on its lanes (truncated-Gaussian moment matching across the lane),
+    # which decays as the fix error decorrelates (fix_error_tau_s). A car standing still
+    # then adds information at the rate its fix error renews, not at every update.
+    conditioning: bool = param(
+        True, doc="condition each member's state on its lane (off: the road likelihood re-applied at every update)"
+    )
+    # A car standing still is at the same place at every update: its lane says the same
+    # thing each time, however its fix error renews. Its state is then kept unconditioned
+    # (the parent of the conditioning) and its road likelihood enters each update as the
+    # ratio to its value at the last update (the increments telescope: the filter holds the
+    # lane probability of where the car stands now, once), instead of as a new factor.
+    # "Standing" is what the vehicle's own receiver says: its speed below this.
+    standing_speed_mps: float = param(
+        0.5, lo=0.0, hi=10.0,
+        doc="a member slower than this stands still: its road likelihood enters as the ratio to its last value",
+    )
+    state_memory_s: float = param(
+        10.0, lo=0.0, hi=1e5,
+        doc="a member missing from an update (a lost packet) keeps its state this long [s] (a moving member its "
+            "road-conditioned one, a standing member its unconditioned one with its last road likelihood)",
+    )
+    match_max_dist_m: float = param(
+        50.0, lo=1.0, hi=1000.0, doc="no lane within this distance -> the floored road likelihood"
+    )
+    # With road conditioning this floors the covariance a member's fix-error state starts
+    # from and decays to (fix_cov_scale times what its receiver reports; the conditioned
+    # state can go below it). A floor larger than the receivers' own errors (0.13-0.22 m
+    # smoothed, 0.3-0.6 m raw code) makes every posterior too wide and lets the state soak
+    # up what the common errors should explain. It was 1.0, applied to the likelihood.
+    min_cross_sigma_m: float = param(
+        0.15,
+        lo=0.0,
+        hi=100.0,
+        doc="lower bound of the position std across the lane [m]: of the members' fix-error state with road "
+        "conditioning, of the road likelihood without",
+    )
+    # The map's own lateral error (OpenStreetMap centre lines, SUMO's lane offsets from
+    # them). 0 by default: SUMO's vehicles drive on the network's lanes, so in a simulated
+    # run the map is exact for them; a recorded trajectory (the Safety Pilot host) is not.
+    # It applies to every vehicle (a filter cannot tell whose lane is off), and it is taken
+    # as new at every update, while a real map's error stays with its lane: repeated
+    # updates on one stretch of road then count it as if it averaged out. host_rush_hour
+    # leaves it at 0 (docs/results.md, "The map's own error": it helped the host only in part).
+    map_sigma_m: float = param(
+        0.0, lo=0.0, hi=50.0,
+        doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",
+    )
+    use_heading: bool = param(
+        True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"
+    )
+    heading_min_speed_mps: float = param(2.0, lo=0.0, hi=100.0, doc="below this speed the direction is not used")
+    heading_tol_deg: float = param(90.0, lo=0.0, hi=180.0, doc="largest lane/velocity direction difference")
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Recovery from a wrong or lost mode (``[estimation.recovery]``): particles redrawn
+    every update, and bursts for a filter that lost its way."""
+
+    # Recovery from a wrong or lost mode (sensor resetting with a mixture proposal,
+    # FastRbpfBank.inject): particle filters lose the modes of a multimodal posterior (a car
+    # standing still cannot tell its lane from the opposite one) through resampling; a few
+    # particles shifted in the position domain each update keep looking (in proportion to
+    # the members standing still), and a filter whose members stop fitting any lane gets a
+    # burst of broad ones.
+    fraction: float = param(
+        0.05, lo=0.0, hi=0.5,
+        doc="share of a filter's particles redrawn every update (times the share of its members standing still)",
+    )
+    sigma_m: float = param(3.0, lo=0.0, hi=100.0, doc="position-domain shift of the redrawn particles, 1-sigma [m]")
+    trigger: float = param(
+        0.05, lo=1e-12, hi=1.0, doc="a filter whose likelihood per member stays below this is lost: a burst follows"
+    )
+    updates: int = param(2, lo=1, hi=10_000, doc="updates below the trigger before a burst")
+    burst_fraction: float = param(0.25, lo=0.0, hi=1.0, doc="share of a lost filter's particles redrawn")
+    burst_sigma_m: float = param(10.0, lo=0.0, hi=1000.0, doc="position-domain shift of a burst, 1-sigma [m]")
+
+
+@dataclass(frozen=True)
+class ComputeConfig:
+    """How the filters are computed (``[estimation.compute]``): compiled loops, blocks, the
+    precision of stored states. The answers do not depend on them beyond rounding."""
+
+    # The lane scoring and the road measurement's arithmetic run in compiled loops (numba);
+    # off, the numpy form runs instead: the reference the tests compare against, equal to
+    # rounding (a run's numbers can then differ in the last digits, and a particle filter
+    # can carry such a difference into a different resampling draw later in the run).
+    compiled_kernels: bool = param(True, doc="road measurement in compiled loops (numba); false: the numpy reference")
+    # An update's road measurement holds about 18 float64 per (filter, member, particle) at
+    # once (positions, G C, measurement, conditioned states): 1.2 GB at penetration 1.0
+    # (40,000 pairs x 200 particles). Above this many points the filters are measured and
+    # conditioned in blocks (whole filters, neighbours together), which bounds that to
+    # ~18 x 8 B x this (150 MB); each filter's answer is the same whatever the blocks
+    # (rush hour at 1.0, 4 s: peak 2,483 MB in one block, 2,072 MB in blocks of 2^21).
+    # The stored states (a member that misses an update keeps its state state_memory_s)
+    # are about twice an update's pairs: 340 MB per bank at penetration 1.0 in float64.
+    # float32 halves that; its rounding (6e-8 of the value: below 1 um for a fix error of
+    # metres, 1e-6 of a log-likelihood) is far below anything the filters resolve
+    # (docs/results.md, "Speed": the accuracy over seeds with and without).
+    store_float32: bool = param(
+        True, doc="keep the members' stored states (mu, log_z, kept between updates) in float32: half their "
+                  "memory; false: float64 (the former numbers to the bit)",
+    )
+    update_block_points: int = param(
+        1 << 20, lo=1 << 10, hi=1 << 40,
+        doc="the road measurement of an update runs in blocks of filters of at most about this many "
+            "(member, particle) points (bounds its memory; the answers do not depend on it)",
+    )
 
 
 @dataclass(frozen=True)
@@ -65,33 +201,6 @@ class EstimationConfig:
     resample_ess_fraction: float = param(
         0.5, lo=0.0, hi=1.0, doc="resample (systematic) when ESS < this fraction of n_particles"
     )
-    likelihood_floor: float = param(
-        1e-3, lo=1e-300, hi=1.0, doc="floor of each vehicle's road likelihood (one off-map car cannot zero all)"
-    )
-    use_road: bool = param(True, doc="apply the road (lane) likelihood; off = innovation likelihood only")
-    # The road as a measurement of each member's state, not a weight applied again and
-    # again: each filter keeps, per member and particle, the estimate of that member's fix
-    # error conditioned on its lanes (truncated-Gaussian moment matching across the lane),
-    # which decays as the fix error decorrelates (fix_error_tau_s). A car standing still
-    # then adds information at the rate its fix error renews, not at every update.
-    road_conditioning: bool = param(
-        True, doc="condition each member's state on its lane (off: the road likelihood re-applied at every update)"
-    )
-    # A car standing still is at the same place at every update: its lane says the same
-    # thing each time, however its fix error renews. Its state is then kept unconditioned
-    # (the parent of the conditioning) and its road likelihood enters each update as the
-    # ratio to its value at the last update (the increments telescope: the filter holds the
-    # lane probability of where the car stands now, once), instead of as a new factor.
-    # "Standing" is what the vehicle's own receiver says: its speed below this.
-    standing_speed_mps: float = param(
-        0.5, lo=0.0, hi=10.0,
-        doc="a member slower than this stands still: its road likelihood enters as the ratio to its last value",
-    )
-    state_memory_s: float = param(
-        10.0, lo=0.0, hi=1e5,
-        doc="a member missing from an update (a lost packet) keeps its state this long [s] (a moving member its "
-            "road-conditioned one, a standing member its unconditioned one with its last road likelihood)",
-    )
     # Measured on receivers standing in Ann Arbor with the common errors off (30 receivers,
     # 1,500 s): with the default carrier smoothing (gnss.receiver.smoothing_s = 100) the fix
     # error's autocorrelation is 0.97 / 0.90 / 0.64 / 0.35 at 1 / 20 / 80 / 160 s, an AR(1)
@@ -107,23 +216,6 @@ class EstimationConfig:
         2.0, lo=0.0, hi=1e4,
         doc="the filters take a fix's error covariance as this times what its receiver reports (measured ~2; raw code ~3)",
     )
-    # Recovery from a wrong or lost mode (sensor resetting with a mixture proposal,
-    # FastRbpfBank.inject): particle filters lose the modes of a multimodal posterior (a car
-    # standing still cannot tell its lane from the opposite one) through resampling; a few
-    # particles shifted in the position domain each update keep looking (in proportion to
-    # the members standing still), and a filter whose members stop fitting any lane gets a
-    # burst of broad ones.
-    recovery_fraction: float = param(
-        0.05, lo=0.0, hi=0.5,
-        doc="share of a filter's particles redrawn every update (times the share of its members standing still)",
-    )
-    recovery_sigma_m: float = param(3.0, lo=0.0, hi=100.0, doc="position-domain shift of the redrawn particles, 1-sigma [m]")
-    recovery_trigger: float = param(
-        0.05, lo=1e-12, hi=1.0, doc="a filter whose likelihood per member stays below this is lost: a burst follows"
-    )
-    recovery_updates: int = param(2, lo=1, hi=10_000, doc="updates below the trigger before a burst")
-    recovery_burst_fraction: float = param(0.25, lo=0.0, hi=1.0, doc="share of a lost filter's particles redrawn")
-    recovery_burst_sigma_m: float = param(10.0, lo=0.0, hi=1000.0, doc="position-domain shift of a burst, 1-sigma [m]")
     rising_satellite_draw: str = param(
         "conditional", choices=("conditional", "prior"),
         doc="a satellite that rises: its column drawn given each particle's others and the residuals, or from the prior",
@@ -139,63 +231,7 @@ class EstimationConfig:
     use_residual: bool = param(
         False, doc="fast filter: add the pseudo-range residual likelihood (bias outside the geometry's span)"
     )
-    match_max_dist_m: float = param(
-        50.0, lo=1.0, hi=1000.0, doc="no lane within this distance -> the floored road likelihood"
-    )
-    # With road conditioning this floors the covariance a member's fix-error state starts
-    # from and decays to (fix_cov_scale times what its receiver reports; the conditioned
-    # state can go below it). A floor larger than the receivers' own errors (0.13-0.22 m
-    # smoothed, 0.3-0.6 m raw code) makes every posterior too wide and lets the state soak
-    # up what the common errors should explain. It was 1.0, applied to the likelihood.
-    min_cross_sigma_m: float = param(
-        0.15,
-        lo=0.0,
-        hi=100.0,
-        doc="lower bound of the position std across the lane [m]: of the members' fix-error state with road "
-        "conditioning, of the road likelihood without",
-    )
-    # The map's own lateral error (OpenStreetMap centre lines, SUMO's lane offsets from
-    # them). 0 by default: SUMO's vehicles drive on the network's lanes, so in a simulated
-    # run the map is exact for them; a recorded trajectory (the Safety Pilot host) is not.
-    # It applies to every vehicle (a filter cannot tell whose lane is off), and it is taken
-    # as new at every update, while a real map's error stays with its lane: repeated
-    # updates on one stretch of road then count it as if it averaged out. host_rush_hour
-    # leaves it at 0 (docs/results.md, "The map's own error": it helped the host only in part).
-    map_sigma_m: float = param(
-        0.0, lo=0.0, hi=50.0,
-        doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",
-    )
-    use_heading: bool = param(
-        True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"
-    )
-    heading_min_speed_mps: float = param(2.0, lo=0.0, hi=100.0, doc="below this speed the direction is not used")
-    heading_tol_deg: float = param(90.0, lo=0.0, hi=180.0, doc="largest lane/velocity direction difference")
     filter_kind: str = param("fast", choices=FILTER_KINDS, doc="fast (projection, batched) or exact (EKF per particle)")
-    # The lane scoring and the road measurement's arithmetic run in compiled loops (numba);
-    # off, the numpy form runs instead: the reference the tests compare against, equal to
-    # rounding (a run's numbers can then differ in the last digits, and a particle filter
-    # can carry such a difference into a different resampling draw later in the run).
-    compiled_kernels: bool = param(True, doc="road measurement in compiled loops (numba); false: the numpy reference")
-    # An update's road measurement holds about 18 float64 per (filter, member, particle) at
-    # once (positions, G C, measurement, conditioned states): 1.2 GB at penetration 1.0
-    # (40,000 pairs x 200 particles). Above this many points the filters are measured and
-    # conditioned in blocks (whole filters, neighbours together), which bounds that to
-    # ~18 x 8 B x this (150 MB); each filter's answer is the same whatever the blocks
-    # (rush hour at 1.0, 4 s: peak 2,483 MB in one block, 2,072 MB in blocks of 2^21).
-    # The stored states (a member that misses an update keeps its state state_memory_s)
-    # are about twice an update's pairs: 340 MB per bank at penetration 1.0 in float64.
-    # float32 halves that; its rounding (6e-8 of the value: below 1 um for a fix error of
-    # metres, 1e-6 of a log-likelihood) is far below anything the filters resolve
-    # (docs/results.md, "Speed": the accuracy over seeds with and without).
-    store_float32: bool = param(
-        True, doc="keep the members' stored states (mu, log_z, kept between updates) in float32: half their "
-                  "memory; false: float64 (the former numbers to the bit)",
-    )
-    update_block_points: int = param(
-        1 << 20, lo=1 << 10, hi=1 << 40,
-        doc="the road measurement of an update runs in blocks of filters of at most about this many "
-            "(member, particle) points (bounds its memory; the answers do not depend on it)",
-    )
     # The road likelihood is applied to fix errors that are correlated over seconds
     # (multipath, the receiver filter), so map matching every 0.1 s epoch over-counts the
     # same constraint and costs 5x more; every 5th epoch (2 Hz) gives the same accuracy on
@@ -203,6 +239,9 @@ class EstimationConfig:
     # Between updates each estimate is the vehicle's current fix corrected by its filter's
     # last common-error estimate.
     update_every: int = param(5, lo=1, hi=10_000, doc="update the filters every this many GNSS epochs (5: 2 Hz)")
+    road: RoadConfig = field(default_factory=RoadConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    compute: ComputeConfig = field(default_factory=ComputeConfig)
 
     def __post_init__(self) -> None:
         # a list from TOML or the caller becomes the tuple the frozen dataclass holds

@@ -58,13 +58,13 @@ def cross_lane_sigma(cov_xy_m2, heading_deg, min_sigma_m: float = 0.0) -> np.nda
 def road_settings(cfg) -> dict:
     """Keyword arguments of :func:`road_log_likelihood` from an ``EstimationConfig``."""
     return dict(
-        floor=cfg.likelihood_floor,
-        max_dist_m=cfg.match_max_dist_m,
-        min_sigma_m=cfg.min_cross_sigma_m,
-        map_sigma_m=cfg.map_sigma_m,
-        heading_min_speed_mps=cfg.heading_min_speed_mps,
-        heading_tol_deg=cfg.heading_tol_deg,
-        compiled=cfg.compiled_kernels,
+        floor=cfg.road.likelihood_floor,
+        max_dist_m=cfg.road.match_max_dist_m,
+        min_sigma_m=cfg.road.min_cross_sigma_m,
+        map_sigma_m=cfg.road.map_sigma_m,
+        heading_min_speed_mps=cfg.road.heading_min_speed_mps,
+        heading_tol_deg=cfg.road.heading_tol_deg,
+        compiled=cfg.compute.compiled_kernels,
     )
 
 

@@ -268,21 +268,21 @@ class ExactRbpf:
 
         # the road: the likelihood of every particle's posterior position and (road
         # conditioning) each member's EKF conditioned on being inside its lane
-        if cfg.use_road and v:
+        if cfg.road.enabled and v:
             cxy = cov[:, :, [IX, IY]][:, :, :, [IX, IY]]
             head = None
-            if cfg.use_heading:
+            if cfg.road.use_heading:
                 if heading_deg is not None:
                     head = np.asarray(heading_deg, float).reshape(v)
                 else:
                     vel = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IVX, IVY]])
-                    fast = np.hypot(vel[:, 0], vel[:, 1]) > cfg.heading_min_speed_mps
+                    fast = np.hypot(vel[:, 0], vel[:, 1]) > cfg.road.heading_min_speed_mps
                     head = np.where(fast & kept, np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0, np.nan)
                 head = np.broadcast_to(head[None, :], (p, v))
             meas = road_measurement(self.lane_map, mean[:, :, IX], mean[:, :, IY], cxy, heading_deg=head,
                                     group=np.arange(v)[None, :], **road_settings(cfg))
             ll += meas.log_lik.sum(axis=1)
-            if cfg.road_conditioning:
+            if cfg.road.conditioning:
                 # state of a lateral offset: h = n on (x, y); mean += P h (m - d)/s^2 (the
                 # position shift), P += P h h^T P (ratio - 1)/s^2
                 h = np.zeros((p, v, 6))

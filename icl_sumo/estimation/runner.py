@@ -131,7 +131,7 @@ class MechanismRunner:
                                   f"{', '.join(registry.mechanism_names())}")
             mech = registry.build(name, build, streams.get(name), centralized, icl)
             if registry.kind_of(name).filters:
-                mech.fix_error_tau_s = config.fix_error_tau_s if config.road_conditioning else 0.0
+                mech.fix_error_tau_s = config.fix_error_tau_s if config.road.conditioning else 0.0
             self.mechanisms[name] = mech
         self._epoch = 0
         self._keys: dict = {}  # vehicle id -> its key (a hash), the same every epoch
@@ -155,7 +155,7 @@ class MechanismRunner:
 
     def _headings(self, t_s: float, vehicle_ids, vel_mps) -> np.ndarray | None:
         """``[V]`` each vehicle's direction of travel (0 = north, clockwise; NaN: unknown):
-        that of its receiver's velocity when faster than ``estimation.heading_min_speed_mps``,
+        that of its receiver's velocity when faster than ``estimation.road.heading_min_speed_mps``,
         else the last one it drove in for at least :data:`HEADING_MEMORY_AFTER_S` (a car
         stopped in a queue still faces its lane); unknown for a vehicle that has not driven
         since it appeared. What the vehicle itself knows."""
@@ -164,7 +164,7 @@ class MechanismRunner:
         vel = np.asarray(vel_mps, float).reshape(-1, 2)
         ids = [str(v) for v in vehicle_ids]
         with np.errstate(invalid="ignore"):
-            moving = np.hypot(vel[:, 0], vel[:, 1]) > self.config.heading_min_speed_mps
+            moving = np.hypot(vel[:, 0], vel[:, 1]) > self.config.road.heading_min_speed_mps
         now = np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0
         out = np.empty(len(ids))
         for i, v in enumerate(ids):

@@ -39,7 +39,7 @@ import pandas as pd
 import tomli_w
 
 from ..errors import ConfigError, DataError, IclError
-from ..scenario import Scenario, load_scenario, scenario_to_dict
+from ..scenario import MOVED_KEYS, Scenario, load_scenario, scenario_to_dict
 from ..settings import check_not_dangling
 from ..settings.files import read_header, read_json, read_table
 from .interrupts import HeldSignals, signal_name
@@ -327,16 +327,29 @@ def settings_diff(run_dir: Path, wanted: Mapping[str, Any]) -> list[str]:
 
     A key the run's ``config.toml`` lacks because the setting was added to the tool after
     the run counts as equal when its requested value is the setting's default (the run was
-    made with what that default does)."""
+    made with what that default does). A key that moved (:data:`~icl_sumo.scenario.MOVED_KEYS`,
+    e.g. ``estimation.recovery_fraction`` -> ``estimation.recovery.fraction``) is compared
+    under its new name, so that the runs made before the move still count as done."""
     try:
         found = _flat(tomllib.loads((run_dir / "config.toml").read_text(encoding="utf-8")))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return ["config.toml missing or unreadable"]
+    found = _moved_to_new_keys(found)
     defaults = _defaults()
     keys = sorted(set(found) | set(wanted))
     return [f"{k}: {found.get(k, '(unset)')!r} there, {wanted.get(k, '(unset)')!r} requested"
             for k in keys if found.get(k) != wanted.get(k)
             and not (k not in found and k in defaults and wanted.get(k) == defaults[k])]
+
+
+def _moved_to_new_keys(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``flat`` (``section.key -> value``) with each moved key under its new name (a new key
+    that is there as well keeps its own value)."""
+    out = {k: v for k, v in flat.items() if k not in MOVED_KEYS}
+    for k, v in flat.items():
+        if k in MOVED_KEYS:
+            out.setdefault(MOVED_KEYS[k], v)
+    return out
 
 
 @functools.cache

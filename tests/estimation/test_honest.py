@@ -19,6 +19,7 @@ from icl_sumo.gnss.observation import GnssObservation
 from icl_sumo.gnss.receiver import ReceiverBank
 from icl_sumo.network.lanes import LaneMap
 from icl_sumo.report.summary import NEES_95
+from icl_sumo.estimation.config import RecoveryConfig, RoadConfig
 from icl_sumo.experiment.synthetic import (estimation_config, estimator_input, lossless, make_scenario, receiver_fixes, road_lanes,
                        standing_crossroad)
 
@@ -52,7 +53,7 @@ def test_a_standing_cars_posterior_does_not_shrink_below_what_its_road_supports(
     spread, sd, err = {}, {}, {}
     for cond in (True, False):
         # this receiver: fix errors correlated over ~30 s, its EKF reporting them too small
-        cfg = estimation_config(mechanisms=("raw", "decentralized"), road_conditioning=cond, recovery_fraction=0.0,
+        cfg = estimation_config(mechanisms=("raw", "decentralized"), road=RoadConfig(conditioning=cond), recovery=RecoveryConfig(fraction=0.0),
                                 fix_error_tau_s=30.0, fix_cov_scale=3.0)
         run = MechanismRunner(cfg, lm, np.random.default_rng(3), frame=sc.frame)
         channel = lossless(100_000.0)
@@ -200,8 +201,9 @@ def test_the_lock_in_seed_is_honest_now(grid_lane_map):
     every update keep the other modes alive: the posterior says how little it knows."""
     sc, fixes = _standing_crossroad(grid_lane_map, 3)
     nees = {}
-    for label, extra in (("now", {}), ("old", dict(road_conditioning=False, recovery_fraction=0.0,
-                                                 recovery_burst_fraction=0.0, random_walk_sigma_mps=0.3,
+    for label, extra in (("now", {}), ("old", dict(road=RoadConfig(conditioning=False),
+                                                 recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.0),
+                                                 random_walk_sigma_mps=0.3,
                                                  bias_tau_s=60.0, fix_cov_scale=1.0))):
         cfg = estimation_config(mechanisms=("raw", "centralized"), **extra)
         _, out = _run(grid_lane_map, sc, fixes, cfg, seed=3)

@@ -16,6 +16,7 @@ from icl_sumo.estimation.rbpf import (
     systematic_resample,
 )
 from icl_sumo.estimation.rbpf.road import order_and_spans, pair_shift, shift_width
+from icl_sumo.estimation.config import ComputeConfig, RoadConfig
 from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 N_EPOCHS = 300  # 30 s at 10 Hz
@@ -98,7 +99,7 @@ def test_crossing_roads_remove_most_of_the_common_error(grid_lane_map, crossing)
 
 def test_without_road_constraints_no_improvement(grid_lane_map, crossing):
     sc, fis = crossing
-    raw, cor, _, _ = run_single(estimation_config(use_road=False), grid_lane_map, sc, fis)
+    raw, cor, _, _ = run_single(estimation_config(road=RoadConfig(enabled=False)), grid_lane_map, sc, fis)
     assert cor[-100:].mean() > 0.7 * raw[-100:].mean()
 
 
@@ -229,7 +230,7 @@ def test_blocks_of_filters_give_the_same_filters_to_the_bit(grid_lane_map, cross
     sc, fis = crossing
     fis = fis[:40]
     v = len(sc.ids)
-    banks = [FastRbpfBank(estimation_config(n_particles=100, update_block_points=b), grid_lane_map,
+    banks = [FastRbpfBank(estimation_config(n_particles=100, compute=ComputeConfig(update_block_points=b)), grid_lane_map,
                           np.random.default_rng(3)) for b in (1 << 30, 1 << 10)]
     members = np.random.default_rng(7)  # who hears whom: the same draws for both banks
     n_f = 6
@@ -270,7 +271,7 @@ def test_pairs_in_any_filter_order_give_the_same_filters_and_come_back_in_it(gri
     sc, fis = crossing
     fis = fis[:20]
     v = len(sc.ids)
-    banks = [FastRbpfBank(estimation_config(n_particles=100, update_block_points=b), grid_lane_map,
+    banks = [FastRbpfBank(estimation_config(n_particles=100, compute=ComputeConfig(update_block_points=b)), grid_lane_map,
                           np.random.default_rng(4)) for b in (1 << 30, 1 << 10)]
     members = np.random.default_rng(8)
     n_f = 6
@@ -306,7 +307,7 @@ def test_float32_stored_states_follow_the_float64_filter(grid_lane_map, crossing
     fis = fis[:60]
     runs = {}
     for f32 in (True, False):
-        raw, cor, ess, bank = run_single(estimation_config(n_particles=100, store_float32=f32), grid_lane_map, sc,
+        raw, cor, ess, bank = run_single(estimation_config(n_particles=100, compute=ComputeConfig(store_float32=f32)), grid_lane_map, sc,
                                          fis, seed=9)
         runs[f32] = cor
         want = np.float32 if f32 else np.float64

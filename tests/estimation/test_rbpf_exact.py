@@ -30,6 +30,7 @@ import pytest
 
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
 from icl_sumo.estimation.rbpf_exact import ExactRbpf
+from icl_sumo.estimation.config import RoadConfig
 from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes
 
 
@@ -38,7 +39,7 @@ def _run_both(lane_map, use_residual: bool, n_epochs: int = 120, seed: int = 7, 
     lanes = np.r_[ew[[0, 5]], ns[[1, 6]]]
     sc = make_scenario(lane_map, lanes, n_epochs=n_epochs, noise_sigma_m=1.0, seed=4, shift_xy_m=(3.0, -2.0))
     fixes = receiver_fixes(sc)
-    cfg = estimation_config(n_particles=100, use_residual=use_residual, road_conditioning=conditioning)
+    cfg = estimation_config(n_particles=100, use_residual=use_residual, road=RoadConfig(conditioning=conditioning))
     bank = FastRbpfBank(cfg, lane_map, np.random.default_rng(seed))
     ex = ExactRbpf(cfg, lane_map, sc.frame, np.random.default_rng(seed))
     v = len(sc.ids)

@@ -29,6 +29,7 @@ from icl_sumo.estimation.rbpf import (
 )
 from icl_sumo.estimation.rbpf.prediction import predict, predict_bias
 from icl_sumo.estimation.rbpf.road import inverse_order, order_and_spans, update_blocks
+from icl_sumo.estimation.config import ComputeConfig, RecoveryConfig, RoadConfig
 from icl_sumo.experiment.synthetic import estimation_config
 
 
@@ -191,8 +192,8 @@ def test_store_carries_pairs_through_splits_and_drops_those_of_ended_filters():
 
 
 def test_store_predicts_decayed_states_and_starts_new_pairs_from_the_fix():
-    cfg = estimation_config(fix_error_tau_s=2.0, fix_cov_scale=1.0, min_cross_sigma_m=0.1, state_memory_s=5.0,
-                            store_float32=False)
+    cfg = estimation_config(fix_error_tau_s=2.0, fix_cov_scale=1.0, road=RoadConfig(min_cross_sigma_m=0.1, state_memory_s=5.0),
+                            compute=ComputeConfig(store_float32=False))
     p = 4
     fix = _fix(v=3, keys=np.array([10, 11, 12], np.uint64), vel=np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 0.0]]))
     store = PairStore(p)
@@ -247,7 +248,7 @@ def test_store_follows_ancestors_and_copies_particles():
 # the order of an update
 # ---------------------------------------------------------------------------------------
 def test_update_order_groups_pairs_by_filter_and_blocks_into_runs():
-    cfg = estimation_config(update_block_points=8)
+    cfg = estimation_config(compute=ComputeConfig(update_block_points=8))
     fix = _fix(v=4)
     pf = np.array([2, 0, 1, 0, 2, 1])
     pv = np.array([0, 1, 2, 3, 1, 0])
@@ -291,8 +292,8 @@ def test_fusion_draws_from_the_sources_before_the_call_with_equal_weights():
 # recovery
 # ---------------------------------------------------------------------------------------
 def test_recovery_redraws_the_lowest_weights_by_the_ambiguous_share():
-    cfg = estimation_config(recovery_fraction=0.5, recovery_burst_fraction=0.25, recovery_trigger=1e-3,
-                            recovery_updates=2, recovery_sigma_m=3.0)
+    cfg = estimation_config(recovery=RecoveryConfig(fraction=0.5, burst_fraction=0.25, trigger=1e-3, updates=2,
+                                                     sigma_m=3.0))
     p = 20
     st, rng = _state(n_filters=2, p=p)
     st.log_w = normalise_log_weights(np.tile(np.arange(p, dtype=float), (2, 1)))
@@ -311,8 +312,7 @@ def test_recovery_redraws_the_lowest_weights_by_the_ambiguous_share():
 
 
 def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
-    cfg = estimation_config(recovery_fraction=0.0, recovery_burst_fraction=0.25, recovery_trigger=0.5,
-                            recovery_updates=2)
+    cfg = estimation_config(recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.25, trigger=0.5, updates=2))
     p = 16
     st, rng = _state(n_filters=2, p=p)
     fix = _fix(v=2)
@@ -326,8 +326,8 @@ def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
     assert burst.tolist() == [True, False] and rec.bursts == 1 and rec.low_fit.tolist() == [0, 0]
     assert int((st.bias_m[0] != bias[0]).any(axis=1).sum()) == round(0.25 * p)
     assert np.array_equal(st.bias_m[1], bias[1])
-    assert Recovery.wanted(cfg) and not Recovery.wanted(estimation_config(recovery_fraction=0.0,
-                                                                          recovery_burst_fraction=0.0))
+    assert Recovery.wanted(cfg) and not Recovery.wanted(estimation_config(
+        recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.0)))
 
 
 # ---------------------------------------------------------------------------------------

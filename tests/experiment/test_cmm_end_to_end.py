@@ -24,7 +24,7 @@ def _overall(tmp_path, seed: int, use_road: bool) -> dict:
     # information on the common error at all and must not beat the raw fix
     sc = load_scenario(CROSSROAD, [
         f"seed={seed}", "sumo.duration_s=60.0", 'estimation.mechanisms=["raw", "centralized"]',
-        f"estimation.use_road={flag}", "estimation.use_residual=false", "output.figures=false",
+        f"estimation.road.enabled={flag}", "estimation.use_residual=false", "output.figures=false",
     ])
     out = run_scenario(sc, tmp_path / f"s{seed}-{use_road}", progress=False, log=lambda m: None)
     s = pd.read_csv(out / "summary.csv")

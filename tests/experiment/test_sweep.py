@@ -133,6 +133,26 @@ def test_a_setting_added_after_a_run_does_not_make_it_differ(tmp_path):
     assert settings_diff(tmp_path, changed) == ["host.start_s: '(unset)' there, 5.0 requested"]
 
 
+def test_a_run_from_before_keys_moved_compares_under_the_new_keys(tmp_path):
+    """A run whose config.toml has the flat [estimation] of before the split
+    (``estimation.recovery_fraction``) is the same settings as one with
+    ``estimation.recovery.fraction``: an old sweep folder still resumes."""
+    import tomli_w
+
+    from icl_sumo.experiment.sweep import resolved_settings, settings_diff
+    from icl_sumo.scenario import MOVED_KEYS, load_scenario
+
+    wanted = resolved_settings(load_scenario(CROSSROAD))
+    back = {new: old for old, new in MOVED_KEYS.items() if old.startswith("estimation.") and new in wanted}
+    assert "estimation.recovery.fraction" in back
+    old = {back.get(k, k): v for k, v in wanted.items()}
+    (tmp_path / "config.toml").write_text(tomli_w.dumps(tomllib_loads_flat_minus(old, "-")))
+    assert "recovery_fraction" in (tmp_path / "config.toml").read_text()
+    assert settings_diff(tmp_path, wanted) == []
+    changed = dict(wanted, **{"estimation.recovery.fraction": 0.2})
+    assert settings_diff(tmp_path, changed) == ["estimation.recovery.fraction: 0.05 there, 0.2 requested"]
+
+
 def tomllib_loads_flat_minus(flat: dict, prefix: str) -> dict:
     """The nested settings of ``flat`` without the keys under ``prefix`` (an older config.toml)."""
     nested: dict = {}

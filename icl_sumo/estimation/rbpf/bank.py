@@ -218,10 +218,10 @@ class FastRbpfBank:
         if order is not None:
             pf, pv = pf[order], pv[order]
         states = None
-        if cfg.use_road and cfg.road_conditioning and pf.size:
+        if cfg.road.enabled and cfg.road.conditioning and pf.size:
             states = self.pair_states(pf, pv, fix)
             # the stored pairs renewed now are done with: before the fusion reorders them
-            self.pairs.prune(pf, states, self.state.t_s, cfg.state_memory_s)
+            self.pairs.prune(pf, states, self.state.t_s, cfg.road.state_memory_s)
         if fusion is not None:
             self.fuse(*fusion, states=states, pair_filter=pf)
         ess = self.update(pf, pv, fix, states=states)

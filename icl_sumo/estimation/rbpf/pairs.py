@@ -48,7 +48,7 @@ class PairStates:
     update; its ``mu, cov`` are then the unconditioned parent); t_s: ``[K]`` time of the
     pair's last update (the bank's clock) [s]; sats: ``[K]`` uint64 bit mask of the
     member's satellites then (a change renews its fix error). The bank's stored states
-    keep ``mu`` and ``log_z`` in float32 with ``estimation.store_float32``.
+    keep ``mu`` and ``log_z`` in float32 with ``estimation.compute.store_float32``.
     """
 
     key: np.ndarray
@@ -113,7 +113,7 @@ def reorder_states(states: PairStates, pair_filter: np.ndarray, rows: np.ndarray
 
 def standing_members(pv: np.ndarray, fix: FixInput, standing_speed_mps: float) -> np.ndarray:
     """``[K]`` members that stand still: their receiver's speed below
-    ``standing_speed_mps`` (``estimation.standing_speed_mps``; unknown speed: not standing)."""
+    ``standing_speed_mps`` (``estimation.road.standing_speed_mps``; unknown speed: not standing)."""
     if fix.vel_mps is None:
         return np.zeros(len(pv), bool)
     vel = np.asarray(fix.vel_mps, float)[pv]
@@ -125,8 +125,8 @@ class PairStore:
     """The stored (filter, member) pairs of a bank: ``rows[K']`` their filter rows (in the
     bank's current numbering) and ``states`` (:class:`PairStates`, ``K'`` pairs) their
     members' fix-error states as of their last update. Pairs missing from an update stay
-    for ``estimation.state_memory_s``; the stored ``mu, log_z`` are in float32 with
-    ``estimation.store_float32`` (:meth:`begin_update`)."""
+    for ``estimation.road.state_memory_s``; the stored ``mu, log_z`` are in float32 with
+    ``estimation.compute.store_float32`` (:meth:`begin_update`)."""
 
     def __init__(self, n_particles: int) -> None:
         self.n_particles = int(n_particles)
@@ -198,7 +198,7 @@ class PairStore:
         self._n_keyless = fix.n_vehicles
         key = fix.keys[pv]
         k = pf.size
-        r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv], cfg.min_cross_sigma_m)
+        r_cov = floor_covariance(cfg.fix_cov_scale * np.asarray(fix.cov_xy_m2, float)[pv], cfg.road.min_cross_sigma_m)
         sats = satellite_mask(fix)[pv]
         cov = r_cov.copy()
         rho = np.zeros(k)
@@ -206,7 +206,7 @@ class PairStore:
         src = lookup_pairs(self.rows, st.key, pf, key)
         has = src >= 0
         if has.any():
-            has[has] = t_s - st.t_s[src[has]] <= cfg.state_memory_s
+            has[has] = t_s - st.t_s[src[has]] <= cfg.road.state_memory_s
             s_ = src[has]
             age = t_s - st.t_s[s_]
             cov[has] = st.cov[s_]
@@ -217,7 +217,7 @@ class PairStore:
         use_z = st.standing[np.maximum(src, 0)] & has if len(st.standing) else np.zeros(k, bool)  # stood: its ratio
         mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
         cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
-        return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.standing_speed_mps), np.full(k, t_s),
+        return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.road.standing_speed_mps), np.full(k, t_s),
                           sats)
 
     def begin_update(self, pf: np.ndarray, states: PairStates, t_s: float, memory_s: float,

@@ -28,7 +28,7 @@ class Recovery:
     @staticmethod
     def wanted(config) -> bool:
         """Whether the configuration asks for recovery at all."""
-        return config.recovery_fraction > 0 or config.recovery_burst_fraction > 0
+        return config.recovery.fraction > 0 or config.recovery.burst_fraction > 0
 
     def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
                ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -66,8 +66,8 @@ class Recovery:
             unknown = heading_unknown(cfg, pv, fix).astype(float)
         share = np.zeros(f)
         share[rows] = (np.bincount(pf, weights=unknown, minlength=f) / np.maximum(np.bincount(pf, minlength=f), 1))[rows]
-        frac = np.where(burst, cfg.recovery_burst_fraction, cfg.recovery_fraction * share)
-        sigma = np.where(burst, cfg.recovery_burst_sigma_m, cfg.recovery_sigma_m)
+        frac = np.where(burst, cfg.recovery.burst_fraction, cfg.recovery.fraction * share)
+        sigma = np.where(burst, cfg.recovery.burst_sigma_m, cfg.recovery.sigma_m)
         m = np.zeros(f, dtype=int)
         m[rows] = np.round(frac[rows] * p).astype(int)
         todo = np.flatnonzero(m > 0)
@@ -106,9 +106,9 @@ class Recovery:
         if len(self.low_fit) != f:
             self.low_fit = np.zeros(f, dtype=int)
         low = np.zeros(f, bool)
-        low[rows] = fit[rows] < np.log(cfg.recovery_trigger)
+        low[rows] = fit[rows] < np.log(cfg.recovery.trigger)
         self.low_fit = np.where(low, self.low_fit + 1, 0)
-        burst = self.low_fit >= cfg.recovery_updates
+        burst = self.low_fit >= cfg.recovery.updates
         self.low_fit[burst] = 0
         self.bursts += int(burst.sum())
         return burst

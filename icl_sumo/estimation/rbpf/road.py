@@ -77,27 +77,27 @@ def pair_shift(bias_m: np.ndarray, pf: np.ndarray, pv: np.ndarray, fix: FixInput
 def heading_unknown(config, pv: np.ndarray, fix: FixInput) -> np.ndarray:
     """``[K]`` members whose direction of travel is unknown (matched to the lanes of both
     directions): no heading given and not fast enough, or the heading not used."""
-    if not config.use_heading:
+    if not config.road.use_heading:
         return np.ones(pv.size, bool)
     if fix.heading_deg is not None:
         return ~np.isfinite(np.asarray(fix.heading_deg, float)[pv])
     if fix.vel_mps is None:
         return np.ones(pv.size, bool)
     vel = np.nan_to_num(np.asarray(fix.vel_mps, float))[pv]
-    return np.hypot(vel[:, 0], vel[:, 1]) <= config.heading_min_speed_mps
+    return np.hypot(vel[:, 0], vel[:, 1]) <= config.road.heading_min_speed_mps
 
 
 def pair_heading(config, pv: np.ndarray, fix: FixInput) -> np.ndarray | None:
     """``[K, 1]`` the direction of travel of the members (NaN: unknown), or None (then
     the lane query takes it from the velocity, or does not use it)."""
-    if not config.use_heading or fix.heading_deg is None:
+    if not config.road.use_heading or fix.heading_deg is None:
         return None
     return np.asarray(fix.heading_deg, float)[pv][:, None]
 
 
 def _pair_velocity(config, pv: np.ndarray, fix: FixInput) -> np.ndarray | None:
     """``[K, 1, 2]`` the members' fix velocities for the direction test (NaN as 0), or None."""
-    if config.use_heading and fix.vel_mps is not None:
+    if config.road.use_heading and fix.vel_mps is not None:
         return np.nan_to_num(np.asarray(fix.vel_mps, float)[pv][:, None, :])
     return None
 
@@ -201,9 +201,9 @@ def order_and_spans(config, n_particles: int, pair_filter, pair_vehicle, fix: Fi
     order = None if pf.size < 2 or np.all(pf[1:] >= pf[:-1]) else np.argsort(pf, kind="stable")
     spf = pf if order is None else pf[order]
     starts = np.flatnonzero(np.r_[True, spf[1:] != spf[:-1]]) if spf.size else np.zeros(0, int)
-    conditioning = config.use_road and config.road_conditioning  # (only it runs in blocks)
+    conditioning = config.road.enabled and config.road.conditioning  # (only it runs in blocks)
     blocks = update_blocks(spf, pv if order is None else pv[order], fix, starts, n_particles,
-                           config.update_block_points) if conditioning else [None]
+                           config.compute.update_block_points) if conditioning else [None]
     if blocks[0] is None:
         spans = [(0, starts.size)]
     else:

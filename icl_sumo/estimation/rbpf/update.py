@@ -80,7 +80,7 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     f = state.n_filters
     if not (len(pf) and f):
         return UpdateResult(effective_sample_size(state.log_w))
-    conditioning = cfg.use_road and cfg.road_conditioning
+    conditioning = cfg.road.enabled and cfg.road.conditioning
     order, spans = order_and_spans(cfg, state.n_particles, pf, pv, fix)
     if order is None:  # already in the update's order: no copies
         order = np.arange(pf.size)
@@ -103,7 +103,7 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     else:
         gc = pair_shift(state.bias_m, pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
         fit = np.full(f, np.nan)
-        if cfg.use_road:
+        if cfg.road.enabled:
             lp = pair_log_likelihood(cfg, lane_map, state.bias_m, pf, pv, fix)
             ll[rows] += np.add.reduceat(lp, starts, axis=0)
             fit[rows] = road_fit(state.log_w, rows, np.add.reduceat(lp, starts, axis=0), np.diff(np.r_[starts, pf.size]))
@@ -165,7 +165,7 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
     are exact, its sums its own)."""
     k = pf.size
     # the new stored states: this update's pairs, then the kept ones (no concatenation)
-    mu_s, cov_s, log_z_s = store.begin_update(pf, states, state.t_s, cfg.state_memory_s, cfg.store_float32)
+    mu_s, cov_s, log_z_s = store.begin_update(pf, states, state.t_s, cfg.road.state_memory_s, cfg.compute.store_float32)
     state.log_w = state.log_w.copy()  # changed block by block below: a new array, as before
     err, pcov = np.empty((k, 2)), np.empty((k, 2, 2))
     oneway = np.zeros(k, bool)
@@ -173,7 +173,7 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
     fit = np.full(state.n_filters, np.nan)
     done = np.zeros(state.n_filters, bool)
     members = np.diff(np.r_[starts, k])
-    cond = condition_pairs if cfg.compiled_kernels else condition_pairs_numpy
+    cond = condition_pairs if cfg.compute.compiled_kernels else condition_pairs_numpy
     width = shift_width(pf)  # the whole update's form of G C, for every block
     ends = np.r_[starts[1:], k]
     for a_seg, b_seg in spans:  # each block a run of pairs: views, no copies
