@@ -82,3 +82,17 @@ def shown(value: Any, limit: int = 120) -> str:
     except ValueError:  # a list holding such an integer
         text = f"<a {type(value).__name__} holding an integer too long to print>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def toml_text(value: Any) -> str:
+    """A list or table value as a user wrote it (TOML inline: ``["raw"]``, ``{a = 1}``),
+    for messages; other values as :func:`shown` gives them."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_text(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, bool):
+        return str(value).lower()
+    return shown(value)

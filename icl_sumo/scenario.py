@@ -22,7 +22,6 @@ import copy
 import dataclasses
 import datetime
 import math
-import re
 import sys
 import tomllib
 import types
@@ -33,13 +32,21 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .comms.config import DsrcConfig
-from .config import param, shown
+from .config import param, shown, toml_text
 from .errors import ConfigError
 from .estimation.config import CentralizedConfig, EstimationConfig, IclConfig, check_distinct_mechanisms
 from .gnss.config import GnssConfig
+from .network.config import NetworkConfig
 from .settings import plain_name
+from .traffic.config import StationaryConfig, SumoConfig, TrafficConfig
 from .traffic.demand import DemandConfig
 from .truth.config import HostConfig
+
+# Each section is owned by the package whose settings it holds; the scenario builds the tree.
+# NetworkConfig, SumoConfig, TrafficConfig and StationaryConfig stay importable from here.
+__all__ = ["MOVED_KEYS", "MetaConfig", "MovedKeyWarning", "NetworkConfig", "OutputConfig", "SCENARIO_FILE", "Scenario",
+           "StationaryConfig", "SumoConfig", "TrafficConfig", "load_scenario", "resolve_scenario_path",
+           "scenario_from_dict", "scenario_to_dict", "with_overrides"]
 
 SCENARIO_FILE = "scenario.toml"
 
@@ -92,76 +99,9 @@ class MetaConfig:
 
 
 @dataclass(frozen=True)
-class NetworkConfig:
-    """Which SUMO network (a folder under ``networks/``) the traffic runs on."""
-
-    name: str = param("annarbor", doc="network folder under networks/ (annarbor, plymouth)")
-    ground_height_m: float = param(230.0, lo=-500.0, hi=9000.0, doc="ellipsoidal height of the ground")
-
-    def __post_init__(self) -> None:
-        # the name is a folder under networks/ and a cache entry's name: never a path elsewhere
-        plain_name(self.name, "network.name", "a network folder under networks/")
-
-
-@dataclass(frozen=True)
-class SumoConfig:
-    """How SUMO is run."""
-
-    step_length_s: float = param(0.1, lo=0.01, hi=5.0, doc="SUMO step = GNSS epoch (paper: 0.1 s)")
-    warmup_s: float = param(1800.0, lo=0.0, hi=86400.0, doc="SUMO runs alone this long before measuring")
-    warmup_step_length_s: float = param(0.5, lo=0.01, hi=5.0,
-                                        doc="SUMO step during the warm-up (its end state is cached)")
-    duration_s: float = param(300.0, lo=0.0, hi=86400.0, doc="measured period after the warm-up")
-    time_to_teleport_s: float = param(300.0, lo=-1.0, hi=86400.0, doc="SUMO --time-to-teleport (-1: never)")
-    routes: str = param("", doc="route file relative to the scenario folder; empty: generated from [demand]")
-    extra_args: tuple = param((), doc="extra SUMO command-line arguments")
-
-    def __post_init__(self) -> None:
-        # numbers are passed on as their text (str(a)); one too long to write out is no argument
-        for i, a in enumerate(self.extra_args):
-            if not isinstance(a, (str, int, float)) or isinstance(a, bool):
-                raise ConfigError(f"sumo.extra_args[{i}] = {_toml_text(a)[:120]} is not allowed: expected SUMO "
-                                  f"command-line arguments as strings or numbers, e.g. [\"--max-depart-delay\", \"60\"]")
-            if isinstance(a, int) and not isinstance(a, bool) and a.bit_length() > 333:
-                raise ConfigError(f"sumo.extra_args[{i}] = {shown(a)} is not allowed: expected SUMO command-line "
-                                  f"arguments, e.g. [\"--max-depart-delay\", \"60\"]")
-
-
-@dataclass(frozen=True)
-class TrafficConfig:
-    """Which vehicles are connected."""
-
-    penetration: float = param(0.1, lo=0.0, hi=1.0, doc="share of vehicles that are connected")
-
-
-@dataclass(frozen=True)
-class StationaryConfig:
-    """Vehicles standing still (the paper's stationary studies); see traffic/stationary.py."""
-
-    layout: str = param("off", choices=("off", "random", "signals", "junction"),
-                        doc="off: moving demand; random: N vehicles at random lanes; signals: N waiting at traffic "
-                            "lights; junction: one per approach")
-    n_vehicles: int = param(24, lo=1, hi=10000, doc="layouts random, signals: how many vehicles stand")
-    min_spacing_m: float = param(50.0, lo=0.0, hi=10000.0, doc="layouts random, signals: least distance between two")
-    queue_length_m: float = param(60.0, lo=0.0, hi=1000.0,
-                                  doc="layout signals: vehicles stand within this distance of the stop line")
-    junction_lonlat: tuple[float, ...] = param((-83.7199, 42.2981), lo=-180.0, hi=180.0,
-                                               doc="layout junction: lon, lat near the crossroad")
-    approach_distance_m: float = param(20.0, lo=0.0, hi=1000.0, doc="layout junction: distance before the stop line")
-
-    def __post_init__(self) -> None:
-        ll = self.junction_lonlat
-        if len(ll) != 2:
-            raise ConfigError(f"stationary.junction_lonlat = {list(ll)!r} is not allowed: expected two numbers "
-                              f"[lon_deg, lat_deg], e.g. [-83.7199, 42.2981]")
-        if not -90.0 <= ll[1] <= 90.0:
-            raise ConfigError(f"stationary.junction_lonlat = {list(ll)!r}: latitude {ll[1]} is out of range: "
-                              f"expected [lon_deg, lat_deg] with the latitude in [-90, 90]")
-
-
-@dataclass(frozen=True)
 class OutputConfig:
-    """What a run writes."""
+    """What a run writes (read by :mod:`icl_sumo.experiment`'s recorder). It stays here:
+    the experiment is above the scenario in the layers, so the scenario cannot import it."""
 
     record_every_s: float = param(0.1, lo=0.0, hi=3600.0, doc="row interval of vehicles.csv (0: every step)")
     figures: bool = param(True, doc="write figures at the end of the run")
@@ -208,26 +148,12 @@ def _describe_allowed(f: dataclasses.Field, typ: Any) -> str:
     return name
 
 
-def _toml_text(value: Any) -> str:
-    """A list or table value as a user wrote it (TOML inline: ``["raw"]``, ``{a = 1}``),
-    for messages; other values as :func:`shown` gives them."""
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_text(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml_text(v)}" for k, v in value.items()) + "}"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, bool):
-        return str(value).lower()
-    return shown(value)
-
-
 def _check_scalar(key: str, value: Any, typ: Any, f: dataclasses.Field) -> Any:
     meta = f.metadata
     allowed = _describe_allowed(f, typ)
     if isinstance(value, (list, tuple, dict)):  # a list or table where one value belongs
         what = "a list" if isinstance(value, (list, tuple)) else "a table"
-        raise ConfigError(f"{key} = {_toml_text(value)[:120]} is not allowed: {what} where {allowed} belongs; "
+        raise ConfigError(f"{key} = {toml_text(value)[:120]} is not allowed: {what} where {allowed} belongs; "
                           f"give one value")
     if typ is bool:
         if not isinstance(value, bool):
