@@ -9,7 +9,8 @@ vehicle's own receiver (:data:`GNSS_COLUMNS`), and per mechanism its estimate an
 (:func:`mechanism_columns`). ``agreement.csv`` is streamed the same way. Small files
 (``config.toml``, ``manifest.json``, ``summary.csv``) are written to a temporary name of
 their own (``tempfile``, unique per process) and renamed, so they are either complete or
-absent; a failed write leaves no temporary file behind.
+absent; a failed write leaves no temporary file behind (the writers are those of
+:mod:`icl_sumo.settings.files`, re-exported here).
 
 A write that fails is an :class:`~icl_sumo.errors.IclError` of one line naming the file,
 the reason and, for a full disk, the filesystem and its free space (:func:`write_error`).
@@ -19,10 +20,8 @@ from __future__ import annotations
 
 import errno
 import io
-import json
 import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -33,7 +32,7 @@ from ..errors import IclError
 from ..estimation import registry
 from ..estimation.raw import raw_covariance
 from ..network.geo import GeoFrame
-from ..settings import umask
+from ..settings.files import atomic_write_bytes, atomic_write_csv, atomic_write_json, atomic_write_text  # noqa: F401 (re-exported)
 from ..truth.snapshot import Snapshot
 
 #: Truth of each row (SUMO network metres, SUMO heading: 0 = north, clockwise).
@@ -82,37 +81,6 @@ def write_error(path: Path, exc: OSError) -> IclError:
         return IclError(f"no space left on the disk mounted at {mount} ({why}{free}) while writing {path}; "
                         f"free some space there or choose --out on another disk")
     return IclError(f"cannot write {path} ({why}); check the folder's permissions and the disk, or choose another --out")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file of its own and a rename.
-
-    Raises OSError (the temporary file removed) if the write fails; ``path`` is then
-    unchanged.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~umask())  # mkstemp's 0600 would make the output private
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_json(path: Path, data: Mapping) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
-
-
-def atomic_write_csv(path: Path, table: pd.DataFrame) -> None:
-    buf = io.StringIO()
-    table.to_csv(buf, index=False)
-    atomic_write_text(path, buf.getvalue())
 
 
 class SpaceReserve:

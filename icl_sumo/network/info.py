@@ -5,13 +5,14 @@ Plain functions, wired to the CLI (``network info``, ``network plot``) by the le
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DataError
 from ..constants import OSM_ATTRIBUTION
-from ..settings import umask
+from ..settings.files import atomic_write_bytes
 
 
 def _read_net(net_path: Path | str):
@@ -103,9 +104,6 @@ def plot_network(net_path: Path | str, png_path: Path | str, *, dpi: int = 150, 
     name and a rename). The figure carries the attribution "(c) OpenStreetMap
     contributors". Returns the path.
     """
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -123,14 +121,10 @@ def plot_network(net_path: Path | str, png_path: Path | str, *, dpi: int = 150, 
     ax.set_title(title or Path(net_path).name)
     fig.text(0.99, 0.01, OSM_ATTRIBUTION, ha="right", va="bottom", fontsize=8, color="0.3")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    buf = io.BytesIO()
     try:
-        os.fchmod(fd, 0o666 & ~umask())
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, dpi=dpi, format=fmt)
-        os.replace(tmp, out)
+        fig.savefig(buf, dpi=dpi, format=fmt)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write_bytes(out, buf.getvalue())
     return out

@@ -15,17 +15,14 @@ import base64
 import html
 import io
 import json
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
 from ..constants import OSM_ATTRIBUTION
 from ..errors import DataError, IclError
-from ..settings import umask
-from ..settings.files import read_json, read_table, read_toml
+from ..settings.files import atomic_write_bytes, read_json, read_table, read_toml
 
 #: Marker file of each folder kind, in the order they are looked for.
 MARKERS = {"study": "study.json", "sweep": "sweep.json", "run": "manifest.json"}
@@ -107,7 +104,7 @@ def write_report(folder: Path, out: Path | None = None) -> Path:
     title = f"{kind} report: {folder.resolve().name}"
     page = render_page(title, str(folder.resolve()), sections)
     try:
-        _atomic_write_bytes(out, page.encode("utf-8"))
+        atomic_write_bytes(out, page.encode("utf-8"))
     except OSError as exc:
         raise IclError(f"cannot write {out}: {exc.strerror or exc}; give a writable --out") from None
     return out
@@ -279,7 +276,7 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
     buf = io.BytesIO()
     plot_error_map(table, lanes, buf, mechanisms, title=f"{folder.resolve().name}: mean error by vehicle")
     try:
-        _atomic_write_bytes(folder / "error_map.png", buf.getvalue())
+        atomic_write_bytes(folder / "error_map.png", buf.getvalue())
     except OSError as exc:  # a read-only run folder: the map is still in the report
         note = f"{note} (not saved as {folder / 'error_map.png'}: {exc.strerror or exc})".strip()
     return buf.getvalue(), note
@@ -565,23 +562,3 @@ def _read_csv(path: Path) -> pd.DataFrame | None:
         return pd.read_csv(path, dtype={"vehicle_id": str})
     except (OSError, ValueError, pd.errors.ParserError):
         return None
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` through a temporary file beside ``path`` and a rename.
-
-    A small copy on purpose: the project's writer (``experiment.record.atomic_write_text``)
-    lives in the experiment layer, above report, and importing it here would be an upward
-    import (``tests/test_layers.py``).
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~umask())
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -1,4 +1,5 @@
-"""Reading the files the tool wrote or a user gave, whatever their shape.
+"""Reading the files the tool wrote or a user gave, whatever their shape; writing small
+files whole (:func:`atomic_write_bytes` and its text, JSON and CSV forms).
 
 Every reader here either returns what the file holds, in the shape the caller asked for,
 or raises one :class:`~icl_sumo.errors.DataError` line that names the file and what is
@@ -9,17 +10,28 @@ is not a number. Callers that can carry on without the file catch that one class
 pandas, json and tomllib do the parsing; this module only turns their many exception
 kinds (``OSError``, ``UnicodeDecodeError``, ``JSONDecodeError``, ``EmptyDataError``,
 ``ParserError``, ``ValueError`` of a bad cell) into that one line.
+
+The writers put the bytes in a temporary file of their own beside the target
+(``tempfile``, unique per process) and rename it into place, so the file is either
+complete or absent (or unchanged); it gets the permissions of any other new file
+(``0o666 & ~umask``, not ``mkstemp``'s private 0600). A failed write raises the
+``OSError`` with the temporary file removed; the caller turns it into its one line
+(:func:`icl_sumo.experiment.record.write_error` names a full disk).
 """
 
 from __future__ import annotations
 
 import errno
+import io
 import json
+import os
+import tempfile
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 from ..errors import DataError
+from . import umask
 
 _KINDS = {dict: "a table (JSON object)", list: "a list"}
 
@@ -151,3 +163,41 @@ def _kind(value: Any) -> str:
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return (text[0] if text else type(exc).__name__)[:160]
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file of its own and a rename.
+
+    Raises OSError (the temporary file removed) if the write fails; ``path`` is then
+    unchanged.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~umask())  # mkstemp's 0600 would make the output private
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | Path, data: Mapping) -> None:
+    """:func:`atomic_write_text` of ``data`` as indented JSON with sorted keys."""
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def atomic_write_csv(path: str | Path, table) -> None:
+    """:func:`atomic_write_text` of a pandas DataFrame as CSV, without its index."""
+    buf = io.StringIO()
+    table.to_csv(buf, index=False)
+    atomic_write_text(path, buf.getvalue())
