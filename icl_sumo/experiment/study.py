@@ -10,7 +10,7 @@ one cell over the seeds). ``python -m icl_sumo study studies/<name>`` runs every
   and every statistic (the overall summary row, the host vehicle's row as ``host_*``, and
   the per-run figures (the channel's, and what the run cost) as mechanism ``run``);
 - ``study_table.csv``: per cell, mechanism and statistic the mean over seeds and its 95 %
-  t-interval over seeds (tidy, one row each, :func:`icl_sumo.experiment.sweep.seed_intervals`);
+  t-interval over seeds (tidy, one row each, :func:`icl_sumo.experiment.analysis.seed_intervals`);
 - ``study_table.md``: the same as a Markdown table (mechanisms by their labels), and the
   paired differences (column ``paired``: a mechanism minus the reference in the same run,
   one arm minus the other in the same cell and seed; their intervals are those of the
@@ -63,25 +63,14 @@ from ..settings import check_not_dangling
 from ..settings.files import read_json, read_table, read_toml
 from ..report.summary import neighbours_within
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
-from .sweep import RunsFailed, SweepPoint, _column, _is_complete, _point_overrides, LOCK_FILE, folder_lock, run_summary, check_scheduler, grid_points, \
-    parse_ints, seed_intervals, stats_markdown, sweep
+from .analysis import (CHANNEL_STATISTICS, COST_STATISTICS, HOST_STATISTICS, RUN_STATISTICS,  # noqa: F401 (re-exported)
+                       STATISTICS, SUMMARY_STATISTICS, _RUN, _column, _paired_metrics, paired_differences, paired_labels,
+                       seed_intervals, study_markdown)
+from .sweep import RunsFailed, SweepPoint, _is_complete, _point_overrides, LOCK_FILE, folder_lock, run_summary, check_scheduler, grid_points, \
+    parse_ints, sweep
 
 #: Marks a study folder.
 STUDY_MARKER = "study.json"
-
-#: The statistics a study may name: a summary row's (the overall row of each mechanism),
-#: the host vehicle's (``host_`` + a summary statistic) and the run's: the channel's
-#: figures and what the run cost (wall seconds per simulated second, peak memory), so a
-#: study can weigh a setting's accuracy against its price.
-SUMMARY_STATISTICS = ("rmse_m", "mean_m", "p95_m", "reduction_pct", "coverage95", "nees_median", "spread_m",
-                      "common_rmse_m")
-HOST_STATISTICS = tuple(f"host_{s}" for s in ("rmse_m", "mean_m", "p95_m", "reduction_pct"))
-CHANNEL_STATISTICS = ("loss_share", "host_within_er", "host_within_mr", "connected_mean")
-COST_STATISTICS = ("wall_per_sim_s", "peak_rss_mb")
-RUN_STATISTICS = CHANNEL_STATISTICS + COST_STATISTICS
-STATISTICS = SUMMARY_STATISTICS + HOST_STATISTICS + RUN_STATISTICS
-_RUN = "run"
-
 
 @dataclass(frozen=True)
 class Arm:
@@ -472,79 +461,3 @@ def collect_study(study: Study, out: Path) -> pd.DataFrame:
     if not rows:
         return pd.DataFrame(columns=["arm", *(_column(k) for k in keys), "seed", "mechanism", *study.metrics])
     return pd.concat(rows, ignore_index=True)
-
-
-def paired_labels(study: Study, names) -> dict[str, str]:
-    """Labels of the paired rows' mechanisms (``"<m> - <reference>"`` or ``"<m>"``) from the
-    study's labels."""
-    out = {}
-    for name in set(names):
-        parts = str(name).split(" - ", 1)
-        out[name] = " - ".join(study.labels.get(p, p) for p in parts)
-    return out
-
-
-def _paired_metrics(study: Study) -> list[str]:
-    return [m for m in study.metrics if m not in RUN_STATISTICS]
-
-
-def paired_differences(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
-    """Per run and seed, the differences that cancel what the seeds share (the same
-    vehicles, GNSS errors and packets): each mechanism minus ``[table] reference`` in the
-    same run (mechanism ``"<m> - <reference>"``), and the first of ``[table] compare_arms``
-    minus the second in the same cell and seed (arm ``"<a> - <b>"``). Their intervals over
-    seeds are far narrower than those of the levels when the seeds differ in how large
-    their common errors are. Same columns as :func:`collect_study`."""
-    metrics = [m for m in _paired_metrics(study) if m in runs]
-    if runs.empty or not metrics:
-        return runs.iloc[0:0]
-    keys = ["arm", *(_column(k) for k in study.keys), "seed"]
-    rows = runs[runs["mechanism"] != _RUN]
-    out = []
-    if study.reference is not None:
-        ref = rows[rows["mechanism"] == study.reference][[*keys, *metrics]]
-        # raw minus the reference is the reduction the levels already show
-        d = rows[~rows["mechanism"].isin([study.reference, "raw"])].merge(ref, on=keys, suffixes=("", "_ref"))
-        for m in metrics:
-            d[m] = d[m] - d[f"{m}_ref"]
-        d["mechanism"] = d["mechanism"] + f" - {study.reference}"
-        out.append(d[[*keys, "mechanism", *metrics]])
-    if study.compare_arms is not None:
-        a, b = study.compare_arms
-        cell = [k for k in keys if k != "arm"]
-        d = rows[rows["arm"] == a].merge(rows[rows["arm"] == b][[*cell, "mechanism", *metrics]],
-                                         on=[*cell, "mechanism"], suffixes=("", "_b"))
-        for m in metrics:
-            d[m] = d[m] - d[f"{m}_b"]
-        d["arm"] = f"{a} - {b}"
-        out.append(d[[*keys, "mechanism", *metrics]])
-    if not out:
-        return runs.iloc[0:0]
-    return pd.concat(out, ignore_index=True)
-
-
-def study_markdown(study: Study, ci: pd.DataFrame) -> str:
-    """The study's table: one row per cell and mechanism (mechanisms by their labels), the
-    per-run figures (channel, cost) in a second table; intervals as ``mean [low, high]``."""
-    keys = ["arm", *study.keys]
-    head = f"## {study.name}\n\n{study.description}\n\n" if study.description else f"## {study.name}\n\n"
-    if ci.empty:
-        return head + "(no complete runs)\n"
-    mech = [m for m in study.metrics if m not in RUN_STATISTICS]
-    chan = [m for m in study.metrics if m in RUN_STATISTICS]
-    paired = ci["paired"].astype(bool) if "paired" in ci else pd.Series(False, index=ci.index)
-    levels = ci[~paired]
-    parts = [head]
-    if mech:
-        parts.append(stats_markdown(levels[levels["mechanism"] != _RUN], keys, statistics=mech,
-                                    labels=study.labels))
-    if paired.any():
-        parts.append("\nPaired differences (the same runs: a mechanism minus the reference, or one arm minus the "
-                     "other, per seed; negative = smaller):\n\n")
-        parts.append(stats_markdown(ci[paired], keys, statistics=mech,
-                                    labels=paired_labels(study, ci[paired]["mechanism"])))
-    if chan:
-        parts.append("\nPer run (the channel, the host's neighbourhood, what the run cost):\n\n")
-        parts.append(stats_markdown(levels[levels["mechanism"] == _RUN], keys, statistics=chan))
-    return "".join(parts)
-

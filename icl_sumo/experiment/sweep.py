@@ -43,6 +43,7 @@ from ..scenario import MOVED_KEYS, Scenario, load_scenario, scenario_to_dict
 from ..settings import check_not_dangling
 from ..settings.files import read_header, read_json, read_table
 from .interrupts import HeldSignals, signal_name
+from .analysis import SEED_STATISTICS, _column, seed_intervals, stats_markdown  # noqa: F401 (also re-exported)
 from .record import atomic_write_csv, atomic_write_json, atomic_write_text, write_error
 from ..report.summary import ERR_SUFFIX, error_columns, stats
 
@@ -636,76 +637,6 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
         cols = [_column(k) for k, _ in (points[0].settings if points else ())]
         return pd.DataFrame(columns=[*cols, "seed", "mechanism", "rmse_m", "mean_m", "p95_m", "n"])
     return pd.concat(rows, ignore_index=True)
-
-
-def _column(key: str) -> str:
-    """The table column of a grid setting (:func:`icl_sumo.report.plots.setting_column`)."""
-    from ..report.plots import setting_column
-
-    return setting_column(key)
-
-
-#: the per-seed statistics the interval table summarises
-SEED_STATISTICS = ("rmse_m", "p95_m", "mean_m", "reduction_pct")
-
-
-def seed_intervals(table: pd.DataFrame, keys: Sequence[str], level: float = 0.95,
-                   statistics: Sequence[str] = SEED_STATISTICS) -> pd.DataFrame:
-    """Per grid cell, mechanism and statistic (``statistics``, by default :data:`SEED_STATISTICS`): the mean over
-    seeds and its ``level`` confidence interval, a Student-t interval over the seeds'
-    values (``mean +- t_{n-1} sd / sqrt(n)``: the seeds are independent replications; with
-    one seed the interval is empty, NaN). One row per cell x mechanism x statistic, the
-    settings as columns (tidy: ``pd.read_csv`` and one ``seaborn`` call away from a
-    figure)."""
-    from scipy import stats as st
-
-    cols = [_column(k) for k in keys]
-    out_cols = [*cols, "mechanism", "statistic", "mean", "ci_low", "ci_high", "sd", "n_seeds", "interval"]
-    if table.empty:
-        return pd.DataFrame(columns=out_cols)
-    rows = []
-    for key, g in table.groupby([*cols, "mechanism"], sort=False, dropna=False):
-        cell, mech = key[:-1], key[-1]
-        for stat in statistics:
-            if stat not in g:
-                continue
-            v = pd.to_numeric(g[stat], errors="coerce").dropna().to_numpy(float)
-            n = v.size
-            mean = float(v.mean()) if n else np.nan
-            sd = float(v.std(ddof=1)) if n > 1 else np.nan
-            half = float(st.t.ppf(0.5 + level / 2, n - 1) * sd / np.sqrt(n)) if n > 1 else np.nan
-            rows.append({**dict(zip(cols, cell)), "mechanism": mech, "statistic": stat, "mean": round(mean, 4),
-                         "ci_low": round(mean - half, 4), "ci_high": round(mean + half, 4),
-                         "sd": round(sd, 4), "n_seeds": n, "interval": f"t {level:.0%}"})
-    return pd.DataFrame(rows, columns=out_cols)
-
-
-def stats_markdown(ci: pd.DataFrame, keys: Sequence[str], statistics: Sequence[str] = SEED_STATISTICS,
-                   labels: Mapping[str, str] | None = None) -> str:
-    """The interval table as Markdown: one row per cell and mechanism (shown by its
-    ``labels`` entry when it has one), ``mean [low, high]`` per statistic."""
-    cols = [_column(k) for k in keys]
-    if ci.empty:
-        return "(no complete runs)\n"
-    stats_ = [s for s in statistics if s in set(ci["statistic"])]
-    head = [*cols, "mechanism", *stats_, "seeds (fewest)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for key, g in ci.groupby([*cols, "mechanism"], sort=False, dropna=False):
-        key = key if isinstance(key, tuple) else (key,)
-        by = g.set_index("statistic")
-        cells = []
-        for stat in stats_:
-            if stat not in by.index:  # a statistic of other rows (the channel's, a host's)
-                cells.append("")
-                continue
-            r = by.loc[stat]
-            cells.append(f"{r['mean']:.2f}" if not np.isfinite(r["ci_low"]) else
-                         f"{r['mean']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]")
-        shown = [("" if isinstance(k, float) and np.isnan(k) else str(k)) for k in key]
-        if labels:
-            shown[-1] = labels.get(shown[-1], shown[-1])
-        lines.append("| " + " | ".join([*shown, *cells, str(int(by["n_seeds"].min()))]) + " |")
-    return "\n".join(lines) + "\n\nMean over seeds [95 % t-interval over seeds].\n"
 
 
 def collect_paired(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:

@@ -273,7 +273,7 @@ def setting_column(key: str) -> str:
 
 def plot_grid(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse_m") -> Path:
     """A sweep's ``statistic`` per mechanism against the first grid setting (mean over
-    seeds, bars: the 95 % t-interval over seeds, :func:`icl_sumo.experiment.sweep.seed_intervals`),
+    seeds, bars: the 95 % t-interval over seeds, :func:`icl_sumo.experiment.analysis.seed_intervals`),
     one panel per combination of the other settings."""
     plt = _pyplot()
     cols = [setting_column(k) for k in keys]
@@ -427,7 +427,7 @@ def _axis_label(stat: str) -> str:
 def plot_study(ci: pd.DataFrame, x: str | None, statistics, png: Path, labels=None, title: str = "",
                zero_line: bool = False) -> Path:
     """A study's statistics (one panel each) per arm and mechanism: mean over seeds with the
-    95 % t-interval as bars (:func:`icl_sumo.experiment.sweep.seed_intervals`).
+    95 % t-interval as bars (:func:`icl_sumo.experiment.analysis.seed_intervals`).
 
     With ``x`` (a grid setting) the lines run against it; an arm without that setting is
     drawn as a horizontal line with its interval as a band (e.g. varmin weights beside
@@ -527,7 +527,7 @@ def plot_cost_tradeoff(ci: pd.DataFrame, keys, png: Path, statistic: str = "rmse
     One panel per penetration rate when the study varies it (else one panel); each point
     is labelled with its cell's other settings (the key's last part and value), so that a
     setting's price in accuracy and its gain in speed read off together. ``ci``: tidy
-    intervals (:func:`icl_sumo.experiment.sweep.seed_intervals`); ``keys``: the cells'
+    intervals (:func:`icl_sumo.experiment.analysis.seed_intervals`); ``keys``: the cells'
     columns (``arm`` and the grid settings)."""
     plt = _pyplot()
     labels = labels or {}
