@@ -122,6 +122,26 @@ def _moved(tmp_path, text, overrides, builder=None):
     return sc, [str(w.message) for w in caught if issubclass(w.category, MovedKeyWarning)]
 
 
+def test_the_flat_estimation_keys_moved_to_its_sub_sections(tmp_path):
+    """[estimation] was split into road, recovery and compute: each old flat key still
+    works for one release, with one warning line, also next to keys of the new tables."""
+    from icl_sumo.scenario import MOVED_KEYS
+
+    text = ("[estimation]\nrecovery_fraction = 0.1\nuse_road = false\nupdate_block_points = 4096\n"
+            "[estimation.road]\nmap_sigma_m = 0.5\n")
+    sc, said = _moved(tmp_path, text, ["estimation.heading_tol_deg=45"])
+    est = sc.estimation
+    assert (est.recovery.fraction, est.road.enabled, est.compute.update_block_points) == (0.1, False, 4096)
+    assert (est.road.map_sigma_m, est.road.heading_tol_deg) == (0.5, 45.0)
+    assert len(said) == 4 and all("\n" not in m for m in said)
+    assert any(m.startswith("estimation.recovery_fraction is now estimation.recovery.fraction; the value 0.1 was taken "
+                            "over") for m in said)
+    assert all(MOVED_KEYS[old] == new for old, new in (("estimation.use_road", "estimation.road.enabled"),
+                                                         ("estimation.store_float32", "estimation.compute.store_float32")))
+    with pytest.raises(ConfigError, match="estimation.recovery_fraction and estimation.recovery.fraction are both set"):
+        load_scenario(_write(tmp_path, "[estimation]\nrecovery_fraction = 0.1\n[estimation.recovery]\nfraction = 0.2\n"))
+
+
 def test_the_old_range_lowers_the_default_effective_range(tmp_path):
     """estimation.range_m meant 'everyone within range': below the default ER (150 m) it used
     to end in 'ER > MR'; now ER follows it, unless ER or a PDR table is set."""
