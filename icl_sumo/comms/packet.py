@@ -28,6 +28,8 @@ figures let a user ask.
 
 from __future__ import annotations
 
+from typing import Mapping, Sequence
+
 HEADER_BYTES = 8 + 4
 FIX_BYTES = 2 * 8 + 3 * 4 + 2 * 4
 
@@ -48,3 +50,11 @@ def packet_bytes(n_sats: int, n_particles: int, *, pseudo_ranges: bool = False, 
         out["particles"] = 4 * p * s + 4 * p
     out["total"] = sum(out.values())
     return out
+
+
+def packet_sizes(n_sats: int, packets: Mapping[str, tuple[int, Sequence[str]]]) -> dict[str, int]:
+    """Bytes of one packet per sender kind: ``packets`` maps a name (a mechanism) to its
+    particle count and the optional fields it sends (keywords of :func:`packet_bytes`);
+    each gets the ``total`` of its packet for ``n_sats`` satellites."""
+    return {name: packet_bytes(n_sats, n_particles, **dict.fromkeys(fields, True))["total"]
+            for name, (n_particles, fields) in packets.items()}

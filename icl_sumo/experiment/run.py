@@ -44,7 +44,7 @@ import pandas as pd
 import tomli_w
 
 from ..comms.channel import DsrcChannel, Links
-from ..comms.packet import packet_bytes
+from ..comms.packet import packet_sizes
 from ..errors import ConfigError, DataError, IclError
 from ..estimation import registry
 from ..estimation.inputs import EstimatorInput
@@ -62,12 +62,11 @@ from ..network.geo import GeoFrame, elevation_azimuth
 from ..network.lanes import LaneMap, lane_arrays_cached
 from ..report.summary import format_overall, summarize_file
 from ..scenario import Scenario, scenario_to_dict
-from ..settings import check_not_dangling, data_file, file_sha256, inside
+from ..settings import check_not_dangling, data_file, file_sha256
 from ..settings.files import read_json
-from ..traffic.demand import ensure_routes
-from ..traffic.stationary import ensure_stationary_routes
-from ..traffic.sumo import SumoSession, sumo_command
-from ..traffic.warmup import ensure_warm_state, warm_state_path, warmup_replay_command
+from ..traffic.prepare import check_sumo_options, prepare_traffic, scenario_route_file  # noqa: F401 (re-exported)
+from ..traffic.sumo import SumoSession
+from ..traffic.warmup import ensure_warm_state, warmup_replay_command
 from ..truth.replay import HostPlan, HostReplay, plan_host
 from ..truth.source import TruthSource
 from .progress import Progress, StageClock
@@ -136,50 +135,23 @@ def prepare(scenario: Scenario, *, log: Callable[[str], None] | None = None) -> 
     seeds = RunSeeds.from_root(scenario.seed)
     gnss_steps_per_epoch(scenario)
     check_measures(scenario)
-    scenario_routes = None
-    if scenario.sumo.routes:
-        scenario_routes = inside(Path(scenario.folder), scenario.sumo.routes, "sumo.routes",
-                                 root_name="the scenario folder")
-        if not scenario_routes.is_file():
-            raise IclError(f"sumo.routes = {scenario.sumo.routes!r}: file {scenario_routes} not found (give a path relative to the scenario folder)")
-        if "," in str(scenario_routes.resolve()):
-            raise IclError(f"sumo.routes = {scenario.sumo.routes!r}: the path {scenario_routes.resolve()} has a comma, and "
-                           f"SUMO splits its file lists at commas; move the scenario (or the route file) to a folder whose path has no comma")
+    route_file = scenario_route_file(scenario.sumo, scenario.folder)
     net_path = ensure_network(scenario.network.name, log=log)
     frame = GeoFrame.from_net_file(net_path, scenario.network.ground_height_m)
     host = _plan_host(scenario, net_path, frame)
     eph_path = data_file(scenario.gnss.ephemeris_file, "gnss.ephemeris_file")
     ephemeris = Ephemeris.from_rinex(eph_path)
     check_satellites(scenario, ephemeris, frame)
-    routes: list[Path] = []
-    if scenario_routes is not None:
-        routes.append(scenario_routes)
-    elif scenario.stationary.layout == "off":
-        routes.append(ensure_routes(net_path, scenario.demand, seeds.demand, log=log))
-    if scenario.stationary.layout != "off":
-        routes.append(ensure_stationary_routes(net_path, scenario.stationary, seeds.demand,
-                                               stand_s=scenario.sumo.warmup_s + scenario.sumo.duration_s + 10.0,
-                                               log=log))
-    hashes = {str(p): file_sha256(p) for p in (net_path, *routes)}
-    common = dict(seed=seeds.sumo, time_to_teleport_s=scenario.sumo.time_to_teleport_s,
-                  extra_args=scenario.sumo.extra_args)
-    warmup_cmd = state = None
-    if scenario.sumo.warmup_s > 0:
-        warmup_cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.warmup_step_length_s,
-                                  save_rng=True, **common)
-        state = warm_state_path(warmup_cmd, scenario.sumo.warmup_s, sorted(hashes.values()))
-    cmd = sumo_command(net_path, routes, step_length_s=scenario.sumo.step_length_s,
-                       load_state=state, begin_s=scenario.sumo.warmup_s if state else None, **common)
-    if scenario.sumo.extra_args:
-        check_sumo_options(cmd, scenario.sumo.extra_args)
+    traffic = prepare_traffic(net_path, scenario.sumo, scenario.demand, scenario.stationary, route_file=route_file,
+                              demand_seed=seeds.demand, sumo_seed=seeds.sumo, log=log)
+    hashes = traffic.input_hashes
     if any(m != "raw" for m in scenario.estimation.mechanisms):
         lane_arrays_cached(net_path, log=log)  # made (or repaired) now, not inside the run
     provenance = {**hashes, str(eph_path): file_sha256(eph_path)}
     if host is not None:
         provenance[str(host.path)] = file_sha256(host.path)
-    return RunInputs(net_path, tuple(routes), frame, tuple(cmd),
-                     tuple(warmup_cmd) if warmup_cmd else None, state, hashes, seeds, ephemeris, provenance,
-                     tuple(ephemeris.flag_notes()), host)
+    return RunInputs(net_path, traffic.route_paths, frame, traffic.sumo_cmd, traffic.warmup_cmd, traffic.state_path,
+                     hashes, seeds, ephemeris, provenance, tuple(ephemeris.flag_notes()), host)
 
 
 def check_measures(scenario: Scenario) -> None:
@@ -229,19 +201,6 @@ def check_satellites(scenario: Scenario, ephemeris: Ephemeris, frame: GeoFrame) 
                 f"fix needs {MIN_SATS_FOR_FIX}; choose another gnss.start_utc, a lower gnss.elevation_mask_deg or a "
                 f"shorter sumo.duration_s"
             )
-
-
-def check_sumo_options(cmd: tuple[str, ...] | list[str], extra_args) -> None:
-    """IclError unless SUMO's option parser accepts the run's command line (it is asked to
-    write its configuration to /dev/null, which loads nothing): a bad ``sumo.extra_args``
-    is found before any output is written."""
-    proc = subprocess.run([str(sumo_binary("sumo")), *cmd[1:], "--save-configuration", os.devnull],
-                          capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        errs = [l.strip() for l in proc.stderr.splitlines() if l.strip() and "Quitting" not in l
-                and "Could not parse" not in l]
-        raise ConfigError(f"sumo.extra_args = {list(extra_args)!r} is not accepted by SUMO ({' '.join(errs)[:200]}); "
-                          f"fix sumo.extra_args (see 'sumo --help')")
 
 
 def warm_up(scenario: Scenario, inputs: RunInputs, *, progress: bool,
@@ -773,14 +732,10 @@ def _channel_report(scenario: Scenario, channel: DsrcChannel, out: Path, n_sats:
     st = channel.stats
     update_hz = scenario.gnss.epoch_rate_hz / scenario.estimation.update_every
     per_update = st.delivered.sum() / st.sender_updates if st.sender_updates else 0.0
-    sizes = {}
     sections = (scenario.estimation, scenario.centralized, scenario.icl)
-    for mech in scenario.estimation.mechanisms:
-        fields = registry.packet_fields(mech, *sections)
-        if fields is None:  # raw: no packets of its own
-            continue
-        p = registry.particles_of(mech, *sections)
-        sizes[mech] = packet_bytes(n_sats, p, **dict.fromkeys(fields, True))["total"]
+    packets = {mech: (registry.particles_of(mech, *sections), fields) for mech in scenario.estimation.mechanisms
+               if (fields := registry.packet_fields(mech, *sections)) is not None}  # raw: no packets of its own
+    sizes = packet_sizes(n_sats, packets)
     return {
         "loss": scenario.dsrc.loss,
         "updates": st.updates,

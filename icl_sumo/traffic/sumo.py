@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import IclError
 from ..network.build import sumo_binary
 from ..truth.snapshot import Snapshot
+from .config import SumoConfig
 from .penetration import is_connected
 
 # traci's constants module is shared by libsumo (same numbering), importable without SUMO running.
@@ -29,21 +30,26 @@ _INVALID = tc.INVALID_DOUBLE_VALUE / 2  # positions below this are SUMO's "no va
 def sumo_command(
     net_path: Path,
     route_paths: Sequence[Path],
+    sumo: SumoConfig,
     *,
-    step_length_s: float,
     seed: int,
-    time_to_teleport_s: float,
-    additional_paths: Sequence[Path] = (),
-    extra_args: Sequence[str] = (),
+    warmup: bool = False,
     load_state: Path | None = None,
-    begin_s: float | None = None,
-    save_rng: bool = False,
+    additional_paths: Sequence[Path] = (),
 ) -> list[str]:
-    """The SUMO command line of a run (also replayable with the ``sumo`` binary).
+    """The SUMO command line of a run (also replayable with the ``sumo`` binary), with the
+    settings of ``sumo`` (``[sumo]``: step length, teleport time, extra arguments).
 
-    ``load_state``/``begin_s`` start from a saved state (the cached warm-up);
-    ``save_rng`` includes SUMO's random number generators in states saved by the run.
+    ``warmup``: the warm-up's command (``sumo.warmup_step_length_s``, SUMO's random number
+    generators included in the states it saves); else the measured run's
+    (``sumo.step_length_s``), started from ``load_state`` (the cached warm-up) at
+    ``sumo.warmup_s`` when given.
     """
+    step_length_s = sumo.warmup_step_length_s if warmup else sumo.step_length_s
+    begin_s = sumo.warmup_s if load_state is not None else None
+    save_rng = warmup
+    time_to_teleport_s = sumo.time_to_teleport_s
+    extra_args = sumo.extra_args
     cmd = [
         "sumo",
         "--net-file", str(net_path),

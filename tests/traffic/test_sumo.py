@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import sumolib
 
+from icl_sumo.traffic.config import SumoConfig
 from icl_sumo.traffic.sumo import SumoSession, sumo_command
 
 
@@ -28,7 +29,7 @@ def _blocked_route_file(net_path, folder):
 
 def test_teleporting_vehicle_is_flagged_and_never_reported_off_the_network(plymouth_net, tmp_path):
     routes = _blocked_route_file(plymouth_net, tmp_path)
-    cmd = sumo_command(plymouth_net, [routes], step_length_s=0.1, seed=1, time_to_teleport_s=3.0)
+    cmd = sumo_command(plymouth_net, [routes], SumoConfig(step_length_s=0.1, time_to_teleport_s=3.0), seed=1)
     jumped_b, xs = [], []
     with SumoSession(cmd, penetration=1.0, penetration_key=1) as sumo:
         for _ in range(400):
@@ -48,7 +49,7 @@ def test_teleporting_vehicle_is_flagged_and_never_reported_off_the_network(plymo
 
 def test_only_connected_vehicles_are_reported(plymouth_net, tmp_path):
     routes = _blocked_route_file(plymouth_net, tmp_path)
-    cmd = sumo_command(plymouth_net, [routes], step_length_s=0.1, seed=1, time_to_teleport_s=-1.0)
+    cmd = sumo_command(plymouth_net, [routes], SumoConfig(step_length_s=0.1, time_to_teleport_s=-1.0), seed=1)
     with SumoSession(cmd, penetration=0.0, penetration_key=1) as sumo:
         for _ in range(30):
             snap = sumo.step()

@@ -10,6 +10,7 @@ import sumolib
 from icl_sumo.errors import ConfigError
 from icl_sumo.network.geo import GeoFrame
 from icl_sumo.settings import data_dir
+from icl_sumo.traffic.config import SumoConfig
 from icl_sumo.traffic.sumo import SumoSession, sumo_command
 from icl_sumo.truth.config import HostConfig
 from icl_sumo.truth.replay import HostReplay, plan_host
@@ -72,7 +73,7 @@ def test_host_drives_in_sumo_with_its_recorded_truth_and_leaves_when_the_trip_en
     assert len(plan.route.edges) >= 2
     routes = tmp_path / "none.rou.xml"
     routes.write_text("<routes/>")
-    cmd = sumo_command(annarbor_net, [routes], step_length_s=0.1, seed=1, time_to_teleport_s=-1.0)
+    cmd = sumo_command(annarbor_net, [routes], SumoConfig(step_length_s=0.1, time_to_teleport_s=-1.0), seed=1)
     seen, gone_after = [], None
     # penetration 1: the session subscribes the host too; the replay must replace that row
     with HostReplay(SumoSession(cmd, penetration=1.0, penetration_key=1), plan, step_length_s=0.1) as src:
