@@ -28,7 +28,7 @@ import tomllib
 from pathlib import Path
 from typing import Callable
 
-from ..settings.cache import cached_file
+from ..settings.cache import cached_file, problem_of
 from ..constants import OSM_ATTRIBUTION
 from ..errors import DataError, IclError
 from ..settings import PROJECT_ROOT, cache_dir, data_dir, file_sha256, inside, plain_name
@@ -143,6 +143,16 @@ def stable_net_header(net_xml: bytes, note: str) -> bytes:
     decl = m.group(1) if m else b'<?xml version="1.0" encoding="UTF-8"?>'
     comment = note.replace("--", "- -")
     return decl + b"\n\n<!-- " + comment.encode() + b" -->\n\n" + body
+
+
+def cached_network(name: str, *, cache_root: Path | None = None, osm_path: Path | None = None) -> Path | None:
+    """Path of the built ``.net.xml`` of ``networks/<name>/`` if the cache holds it whole
+    (it matches its SHA-256), else None; never builds (for readers such as the report).
+    Raises like :func:`ensure_network` for an unknown name or a missing OSM file."""
+    key = network_key(name, osm_path=osm_path)
+    base = Path(cache_root) if cache_root is not None else cache_dir()
+    path = base / "networks" / f"{name}-{key}" / f"{name}.net.xml"
+    return path if problem_of(path) is None else None
 
 
 def ensure_network(name: str, *, cache_root: Path | None = None, osm_path: Path | None = None,

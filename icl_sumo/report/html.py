@@ -5,7 +5,9 @@ is an HTML ``<table>`` (the folder's Markdown tables, or its CSVs through pandas
 is inline and there is no JavaScript. The kind of folder is told by its marker file:
 ``manifest.json`` (a run), ``sweep.json`` (a sweep, one run folder per grid point and
 seed) or ``study.json`` (a study, one sweep folder per arm). A run's report also draws
-``error_map.png`` (:func:`icl_sumo.report.plots.plot_error_map`) into the run folder.
+an error map (:func:`icl_sumo.report.plots.plot_error_map`), embedded in the page only.
+The report reads what the folder holds and builds nothing: it writes no file but the
+page, and draws the roads only when the run's network is already in the cache.
 Every page carries the OpenStreetMap attribution.
 """
 
@@ -250,8 +252,8 @@ def _seeds_versions_html(manifest: dict) -> str:
 
 
 def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | None, str]:
-    """Draw the error map of a run ``folder`` and save it there as ``error_map.png``
-    (atomically); returns the PNG (None without a map) and "" or a one-line note of what is
+    """Draw the error map of a run ``folder`` (for the page only: nothing is written into
+    the folder); returns the PNG (None without a map) and "" or a one-line note of what is
     missing (the report goes on without it)."""
     from .plots import plot_error_map
 
@@ -275,10 +277,6 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
         note = f"{note} {dropped} row(s) of vehicles.csv without a position are left out of the map.".strip()
     buf = io.BytesIO()
     plot_error_map(table, lanes, buf, mechanisms, title=f"{folder.resolve().name}: mean error by vehicle")
-    try:
-        atomic_write_bytes(folder / "error_map.png", buf.getvalue())
-    except OSError as exc:  # a read-only run folder: the map is still in the report
-        note = f"{note} (not saved as {folder / 'error_map.png'}: {exc.strerror or exc})".strip()
     return buf.getvalue(), note
 
 
@@ -296,13 +294,18 @@ def map_mechanisms(summary: pd.DataFrame) -> list[str]:
 
 
 def _network_lanes(folder: Path):
-    """The run's network lanes (config.toml ``[network] name``), or (None, why not)."""
-    from ..network.build import ensure_network
+    """The run's network lanes (config.toml ``[network] name``) if the network is in the
+    cache (the report builds nothing: no netconvert), or (None, why not)."""
+    from ..network.build import cached_network
     from ..network.info import lane_polylines
 
     try:
-        name = read_toml(folder / "config.toml", "the run's settings")["network"]["name"]
-        return lane_polylines(ensure_network(str(name))), ""
+        name = str(read_toml(folder / "config.toml", "the run's settings")["network"]["name"])
+        net = cached_network(name)
+        if net is None:
+            return None, (f"The network {name!r} is not in the cache (the report builds nothing; a run of it builds it); "
+                          f"the map shows the vehicles without the roads.")
+        return lane_polylines(net), ""
     except Exception as exc:  # noqa: BLE001: any failure leaves the map without roads, never the report
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return None, f"The network could not be loaded ({text}); the map shows the vehicles without the roads."

@@ -115,7 +115,7 @@ def test_run_report_embeds_figures_tables_settings_and_map(tiny_run, net_cache, 
     out = write_report(tiny_run)
     assert out == tiny_run / "report.html"
     page = _check_page(out)
-    assert (tiny_run / "error_map.png").read_bytes().startswith(PNG_MAGIC)
+    assert not (tiny_run / "error_map.png").exists()  # the map is in the page only: the report writes no run file
     alts = [img["alt"] for img in page.images]
     assert alts[0] == "error_map.png" and {"error_cdf.png", "dsrc_pdr.png"} <= set(alts)
     assert {"raw", "centralized", "complete", "crossroad4", "libsumo"} <= page.cells()
@@ -131,7 +131,20 @@ def test_incomplete_run_is_flagged_and_a_missing_network_leaves_out_the_roads(ti
     (run / "config.toml").write_text(config)
     text = "".join(_check_page(write_report(run, tmp_path / "r.html")).text)
     assert "INTERRUPTED" in text and "did not complete" in text
-    assert "The network could not be loaded" in text and (run / "error_map.png").is_file()
+    assert "The network could not be loaded" in text and not (run / "error_map.png").exists()
+
+
+def test_a_network_not_in_the_cache_is_not_built_and_the_map_has_no_roads(tiny_run, tmp_path, monkeypatch):
+    """The report builds nothing: with the run's network missing from the cache it draws
+    the vehicles without the roads, says so, and leaves the cache as it was."""
+    run = _copy(tiny_run, tmp_path / "run")
+    empty = tmp_path / "cache"
+    empty.mkdir()
+    monkeypatch.setenv("ICL_SUMO_CACHE", str(empty))
+    page = _check_page(write_report(run, tmp_path / "r.html"))
+    assert [img["alt"] for img in page.images][0] == "error_map.png"
+    assert "is not in the cache" in "".join(page.text)
+    assert list(empty.iterdir()) == [] and not (run / "error_map.png").exists()
 
 
 def test_sweep_and_study_reports(tiny_run, tmp_path):
