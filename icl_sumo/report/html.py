@@ -5,7 +5,9 @@ is an HTML ``<table>`` (the folder's Markdown tables, or its CSVs through pandas
 is inline and there is no JavaScript. The kind of folder is told by its marker file:
 ``manifest.json`` (a run), ``sweep.json`` (a sweep, one run folder per grid point and
 seed) or ``study.json`` (a study, one sweep folder per arm). A run's report also draws
-``error_map.png`` (:func:`icl_sumo.report.plots.plot_error_map`) into the run folder.
+an error map (:func:`icl_sumo.report.plots.plot_error_map`), embedded in the page only.
+The report reads what the folder holds and builds nothing: it writes no file but the
+page, and draws the roads only when the run's network is already in the cache.
 Every page carries the OpenStreetMap attribution.
 """
 
@@ -15,17 +17,14 @@ import base64
 import html
 import io
 import json
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
 from ..constants import OSM_ATTRIBUTION
 from ..errors import DataError, IclError
-from ..settings import umask
-from ..settings.files import read_json, read_table, read_toml
+from ..settings.files import atomic_write_bytes, read_json, read_table, read_toml
 
 #: Marker file of each folder kind, in the order they are looked for.
 MARKERS = {"study": "study.json", "sweep": "sweep.json", "run": "manifest.json"}
@@ -107,7 +106,7 @@ def write_report(folder: Path, out: Path | None = None) -> Path:
     title = f"{kind} report: {folder.resolve().name}"
     page = render_page(title, str(folder.resolve()), sections)
     try:
-        _atomic_write_bytes(out, page.encode("utf-8"))
+        atomic_write_bytes(out, page.encode("utf-8"))
     except OSError as exc:
         raise IclError(f"cannot write {out}: {exc.strerror or exc}; give a writable --out") from None
     return out
@@ -253,8 +252,8 @@ def _seeds_versions_html(manifest: dict) -> str:
 
 
 def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | None, str]:
-    """Draw the error map of a run ``folder`` and save it there as ``error_map.png``
-    (atomically); returns the PNG (None without a map) and "" or a one-line note of what is
+    """Draw the error map of a run ``folder`` (for the page only: nothing is written into
+    the folder); returns the PNG (None without a map) and "" or a one-line note of what is
     missing (the report goes on without it)."""
     from .plots import plot_error_map
 
@@ -278,10 +277,6 @@ def make_error_map(folder: Path, summary: pd.DataFrame | None) -> tuple[bytes | 
         note = f"{note} {dropped} row(s) of vehicles.csv without a position are left out of the map.".strip()
     buf = io.BytesIO()
     plot_error_map(table, lanes, buf, mechanisms, title=f"{folder.resolve().name}: mean error by vehicle")
-    try:
-        _atomic_write_bytes(folder / "error_map.png", buf.getvalue())
-    except OSError as exc:  # a read-only run folder: the map is still in the report
-        note = f"{note} (not saved as {folder / 'error_map.png'}: {exc.strerror or exc})".strip()
     return buf.getvalue(), note
 
 
@@ -299,13 +294,18 @@ def map_mechanisms(summary: pd.DataFrame) -> list[str]:
 
 
 def _network_lanes(folder: Path):
-    """The run's network lanes (config.toml ``[network] name``), or (None, why not)."""
-    from ..network.build import ensure_network
+    """The run's network lanes (config.toml ``[network] name``) if the network is in the
+    cache (the report builds nothing: no netconvert), or (None, why not)."""
+    from ..network.build import cached_network
     from ..network.info import lane_polylines
 
     try:
-        name = read_toml(folder / "config.toml", "the run's settings")["network"]["name"]
-        return lane_polylines(ensure_network(str(name))), ""
+        name = str(read_toml(folder / "config.toml", "the run's settings")["network"]["name"])
+        net = cached_network(name)
+        if net is None:
+            return None, (f"The network {name!r} is not in the cache (the report builds nothing; a run of it builds it); "
+                          f"the map shows the vehicles without the roads.")
+        return lane_polylines(net), ""
     except Exception as exc:  # noqa: BLE001: any failure leaves the map without roads, never the report
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return None, f"The network could not be loaded ({text}); the map shows the vehicles without the roads."
@@ -565,23 +565,3 @@ def _read_csv(path: Path) -> pd.DataFrame | None:
         return pd.read_csv(path, dtype={"vehicle_id": str})
     except (OSError, ValueError, pd.errors.ParserError):
         return None
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` through a temporary file beside ``path`` and a rename.
-
-    A small copy on purpose: the project's writer (``experiment.record.atomic_write_text``)
-    lives in the experiment layer, above report, and importing it here would be an upward
-    import (``tests/test_layers.py``).
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~umask())
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -12,6 +12,7 @@ from icl_sumo.estimation.rbpf import (
     PairStore,
     floor_covariance,
 )
+from icl_sumo.estimation.config import ComputeConfig, RoadConfig
 from icl_sumo.experiment.synthetic import estimation_config
 
 
@@ -64,8 +65,9 @@ def test_store_carries_pairs_through_splits_and_drops_those_of_ended_filters():
 
 
 def test_store_predicts_decayed_states_and_starts_new_pairs_from_the_fix():
-    cfg = estimation_config(fix_error_tau_s=2.0, fix_cov_scale=1.0, min_cross_sigma_m=0.1, state_memory_s=5.0,
-                            store_float32=False)
+    cfg = estimation_config(fix_error_tau_s=2.0, fix_cov_scale=1.0,
+                            road=RoadConfig(min_cross_sigma_m=0.1, state_memory_s=5.0),
+                            compute=ComputeConfig(store_float32=False))
     p = 4
     fix = _fix(v=3, keys=np.array([10, 11, 12], np.uint64), vel=np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 0.0]]))
     store = PairStore(p)

@@ -14,6 +14,7 @@ from icl_sumo.estimation.rbpf import (
     Recovery,
     normalise_log_weights,
 )
+from icl_sumo.estimation.config import RecoveryConfig
 from icl_sumo.experiment.synthetic import estimation_config
 
 
@@ -33,8 +34,8 @@ def _fix(v=3, s=3, seed=1, keys=None, vel=None):
 
 
 def test_recovery_redraws_the_lowest_weights_by_the_ambiguous_share():
-    cfg = estimation_config(recovery_fraction=0.5, recovery_burst_fraction=0.25, recovery_trigger=1e-3,
-                            recovery_updates=2, recovery_sigma_m=3.0)
+    cfg = estimation_config(recovery=RecoveryConfig(fraction=0.5, burst_fraction=0.25, trigger=1e-3, updates=2,
+                                                     sigma_m=3.0))
     p = 20
     st, rng = _state(n_filters=2, p=p)
     st.log_w = normalise_log_weights(np.tile(np.arange(p, dtype=float), (2, 1)))
@@ -53,8 +54,7 @@ def test_recovery_redraws_the_lowest_weights_by_the_ambiguous_share():
 
 
 def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
-    cfg = estimation_config(recovery_fraction=0.0, recovery_burst_fraction=0.25, recovery_trigger=0.5,
-                            recovery_updates=2)
+    cfg = estimation_config(recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.25, trigger=0.5, updates=2))
     p = 16
     st, rng = _state(n_filters=2, p=p)
     fix = _fix(v=2)
@@ -68,6 +68,4 @@ def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
     assert burst.tolist() == [True, False] and rec.bursts == 1 and rec.low_fit.tolist() == [0, 0]
     assert int((st.bias_m[0] != bias[0]).any(axis=1).sum()) == round(0.25 * p)
     assert np.array_equal(st.bias_m[1], bias[1])
-    assert Recovery.wanted(cfg) and not Recovery.wanted(estimation_config(recovery_fraction=0.0,
-                                                                          recovery_burst_fraction=0.0))
-
+    assert Recovery.wanted(cfg) and not Recovery.wanted(estimation_config(recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.0)))

@@ -10,6 +10,7 @@ from icl_sumo.estimation.rbpf import (
     FixInput,
 )
 from icl_sumo.estimation.rbpf.road import inverse_order, order_and_spans, update_blocks
+from icl_sumo.estimation.config import ComputeConfig
 from icl_sumo.experiment.synthetic import estimation_config
 
 
@@ -21,7 +22,7 @@ def _fix(v=3, s=3, seed=1, keys=None, vel=None):
 
 
 def test_update_order_groups_pairs_by_filter_and_blocks_into_runs():
-    cfg = estimation_config(update_block_points=8)
+    cfg = estimation_config(compute=ComputeConfig(update_block_points=8))
     fix = _fix(v=4)
     pf = np.array([2, 0, 1, 0, 2, 1])
     pv = np.array([0, 1, 2, 3, 1, 0])
