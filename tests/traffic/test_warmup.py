@@ -9,6 +9,7 @@ import pytest
 
 from icl_sumo.errors import IclError
 from icl_sumo.experiment.synthetic import build_grid_net
+from icl_sumo.traffic.config import SumoConfig
 from icl_sumo.traffic.sumo import sumo_command
 from icl_sumo.traffic.warmup import (
     STATE_FILE,
@@ -33,7 +34,12 @@ def grid_cmd(tmp_path_factory):
     net = build_grid_net(folder)
     routes = folder / "flow.rou.xml"
     routes.write_text(ROUTES)
-    return sumo_command(net, [routes], step_length_s=1.0, seed=3, time_to_teleport_s=-1.0)
+    return sumo_command(net, [routes], _sumo(1.0), seed=3)
+
+
+def _sumo(step_length_s: float, **kw) -> SumoConfig:
+    """``[sumo]`` with measured steps of ``step_length_s`` and no teleports."""
+    return SumoConfig(step_length_s=step_length_s, time_to_teleport_s=-1.0, **kw)
 
 
 def _state_text(path):
@@ -47,17 +53,13 @@ def _option(cmd, name):
 
 
 def test_key_follows_what_determines_the_state_and_not_where_the_inputs_lie(tmp_path):
-    cmd = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], step_length_s=1.0, seed=3,
-                       time_to_teleport_s=-1.0)
-    moved = sumo_command(tmp_path / "b" / "x.net.xml", [tmp_path / "b" / "r.rou.xml"], step_length_s=1.0, seed=3,
-                         time_to_teleport_s=-1.0)
+    cmd = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], _sumo(1.0), seed=3)
+    moved = sumo_command(tmp_path / "b" / "x.net.xml", [tmp_path / "b" / "r.rou.xml"], _sumo(1.0), seed=3)
     key = warmup_key(cmd, 60.0, HASHES)
     assert re.fullmatch(r"[0-9a-f]{20}", key) and warmup_key(cmd, 60, HASHES) == key
     assert warmup_key(moved, 60.0, HASHES) == key  # a cache moved elsewhere keeps its states
-    other_seed = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], step_length_s=1.0,
-                              seed=4, time_to_teleport_s=-1.0)
-    other_step = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], step_length_s=0.5,
-                              seed=3, time_to_teleport_s=-1.0)
+    other_seed = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], _sumo(1.0), seed=4)
+    other_step = sumo_command(tmp_path / "a" / "x.net.xml", [tmp_path / "a" / "r.rou.xml"], _sumo(0.5), seed=3)
     others = {warmup_key(other_seed, 60.0, HASHES), warmup_key(other_step, 60.0, HASHES),
               warmup_key(cmd, 61.0, HASHES), warmup_key(cmd, 60.0, ["net-sha", "other-routes"])}
     assert key not in others and len(others) == 4
@@ -66,8 +68,8 @@ def test_key_follows_what_determines_the_state_and_not_where_the_inputs_lie(tmp_
 
 
 def test_replay_command_ends_one_step_past_the_warmup_and_saves_the_state(tmp_path):
-    cmd = sumo_command(tmp_path / "x.net.xml", [tmp_path / "r.rou.xml"], step_length_s=0.5, seed=3,
-                       time_to_teleport_s=-1.0, extra_args=["--end", "9999"])
+    cmd = sumo_command(tmp_path / "x.net.xml", [tmp_path / "r.rou.xml"], _sumo(0.5, extra_args=("--end", "9999")),
+                       seed=3)
     state = tmp_path / "s" / STATE_FILE
     out = warmup_replay_command(cmd, 120.0, state)
     assert float(_option(out, "--end")) == 120.5 and out.count("--end") == 1  # replaced, not repeated
