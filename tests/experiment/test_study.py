@@ -204,28 +204,15 @@ def test_signals_layout_stands_vehicles_at_traffic_lights(annarbor_net):
     assert d[np.triu_indices(30, 1)].min() >= 100.0
 
 
-def test_paired_differences_cancel_what_the_seeds_share(tmp_path):
-    """A mechanism minus the reference in the same run, and one arm minus the other in the
-    same cell and seed: a seed-wide offset (a seed's larger common errors) cancels."""
-    from icl_sumo.experiment.study import paired_differences
-
+def test_a_study_s_paired_comparison_is_checked_when_loaded(tmp_path):
+    """compare_arms must name two arms with the same grid (the differences themselves:
+    tests/experiment/test_analysis.py)."""
     text = SMALL.replace("[table]", '[table]\nreference = "centralized"\ncompare_arms = ["cen", "other"]')
     text = text.replace('name = "raw_only"\nset = [\'estimation.mechanisms=["raw", "decentralized"]\']',
                         'name = "other"\nset = [\'estimation.mechanisms=["raw", "centralized"]\']\n'
                         'grid = { "dsrc.max_range_m" = [300.0, 600.0] }')
     study = load_study(_write(tmp_path, text))
-    rows = []
-    for arm, extra in (("cen", 0.0), ("other", 0.25)):
-        for seed, offset in ((1, 0.0), (2, 3.0)):  # seed 2: everything 3 m larger
-            for mech, level in (("raw", 2.0), ("centralized", 1.0), ("icl", 1.5)):
-                rows.append({"arm": arm, "dsrc.max_range_m": 300.0, "seed": seed, "mechanism": mech,
-                             "rmse_m": level + offset + extra * (mech == "centralized")})
-    d = paired_differences(study, pd.DataFrame(rows))
-    ref = d[d["mechanism"].str.endswith(" - centralized")]
-    assert set(ref["mechanism"]) == {"icl - centralized"}  # raw's difference is the reduction the levels show
-    assert set(ref["arm"]) == {"cen", "other"} and np.allclose(ref[ref["arm"] == "cen"]["rmse_m"], 0.5)
-    arms = d[d["arm"] == "cen - other"].set_index(["mechanism", "seed"])["rmse_m"]
-    assert np.allclose(arms.loc["centralized"], -0.25) and np.allclose(arms.loc["raw"], 0.0)
+    assert study.reference == "centralized" and tuple(study.compare_arms) == ("cen", "other")
     with pytest.raises(ConfigError, match="compare_arms must name two different arms"):
         load_study(_write(tmp_path, text.replace('compare_arms = ["cen", "other"]', 'compare_arms = ["cen", "x"]')))
     with pytest.raises(ConfigError, match="the two arms need the same grid"):
