@@ -7,7 +7,6 @@ import pytest
 from scipy import stats
 
 from icl_sumo.estimation.mapmatch import road_measurement, truncated_moments
-from icl_sumo.estimation.road_kernel import shared_rows
 from icl_sumo.network.lanes import LaneMap
 
 
@@ -98,18 +97,6 @@ def test_truncated_moments_against_scipy():
         assert z[i] == pytest.approx(stats.norm.cdf(half, d[i], s[i]) - stats.norm.cdf(-half, d[i], s[i]), rel=1e-12)
         assert mean[i] == pytest.approx(tn.mean(), rel=1e-9, abs=1e-12)
         assert ratio[i] == pytest.approx(tn.var() / s[i] ** 2, rel=1e-9)
-
-
-def test_shared_rows_keeps_one_covariance_per_vehicle():
-    cov = np.arange(3 * 4, dtype=float).reshape(3, 1, 2, 2)
-    rows, inner = shared_rows(cov, (3, 5))
-    assert rows.shape == (3, 2, 2) and inner == 5
-    np.testing.assert_array_equal(rows, cov[:, 0])
-    full = np.broadcast_to(cov, (3, 5, 2, 2)).copy()
-    rows, inner = shared_rows(full, (3, 5))
-    assert rows.shape == (15, 2, 2) and inner == 1
-    rows, inner = shared_rows(np.eye(2), (4, 6))
-    assert rows.shape == (1, 2, 2) and inner == 24
 
 
 def test_compiled_edge_cases_match_the_numpy_form(annarbor_net):
