@@ -236,3 +236,44 @@ def standing_crossroad(lane_map: LaneMap, seed: int, n_epochs: int = 1200) -> Sc
     return make_scenario(lane_map, np.r_[ew[[0, 5]], ns[[1, 6]]], speeds_mps=np.zeros(4), n_epochs=n_epochs,
                          bias_m=bias, noise_sigma_m=1.0, seed=seed)
 
+
+def satellites_at(el_deg, az_deg, frame: GeoFrame, xy_m, range_m: float = 2.2e7) -> np.ndarray:
+    """ECEF positions [S, 3] (m) of satellites at elevations ``el_deg`` [S] and azimuths
+    ``az_deg`` [S] seen from the network point ``xy_m`` [2], ``range_m`` away: a synthetic
+    sky for the receiver's maths."""
+    el, az = np.radians(el_deg), np.radians(az_deg)
+    enu = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1) * range_m
+    lon, lat = frame.xy_to_lonlat(xy_m[0], xy_m[1])
+    return frame.enu_to_ecef(enu, float(lon), float(lat))
+
+
+def true_pseudoranges(xy_m, clock_m, sats_ecef_m, frame: GeoFrame) -> np.ndarray:
+    """Error-free pseudo-ranges [V, S] (m) of receivers at ``xy_m`` [V, 2] with clock
+    biases ``clock_m`` [V] to satellites at ``sats_ecef_m`` [S, 3]."""
+    r = frame.xy_to_ecef(xy_m[:, 0], xy_m[:, 1])
+    return np.linalg.norm(sats_ecef_m[None] - r[:, None], axis=-1) + clock_m[:, None]
+
+
+def small_bank_state(n_filters: int = 3, p: int = 8, prn=(3, 7, 11), seed: int = 0):
+    """A fast-filter ``BankState`` of ``n_filters`` filters ``f0, f1, ...`` of ``p``
+    particles over satellites ``prn`` (5 m prior), and the generator that drew it: the
+    stages' tests start from it."""
+    from icl_sumo.estimation.rbpf import BankState
+
+    st = BankState(p, 5.0)
+    rng = np.random.default_rng(seed)
+    st.set_satellites(list(prn), None, rng)
+    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
+    return st, rng
+
+
+def small_fix_input(v: int = 3, s: int = 3, seed: int = 1, keys=None, vel=None):
+    """A ``FixInput`` of ``v`` vehicles over satellites 1..``s``: fixes spread 50 m, unit
+    covariances, random ``G`` [V, 2, S] (seeded)."""
+    from icl_sumo.estimation.rbpf import FixInput
+
+    rng = np.random.default_rng(seed)
+    g = rng.normal(0.0, 1.0, (v, 2, s))
+    return FixInput(np.arange(1, s + 1), rng.normal(0.0, 50.0, (v, 2)), np.tile(np.eye(2), (v, 1, 1)), g,
+                    vel_mps=vel, vehicle_key=keys)
+

@@ -6,6 +6,7 @@ import pytest
 
 from icl_sumo.gnss.config import ReceiverConfig
 from icl_sumo.gnss.receiver import ReceiverBank
+from icl_sumo.experiment.synthetic import satellites_at, true_pseudoranges
 from icl_sumo.network.geo import GeoFrame
 
 FRAME = GeoFrame.ann_arbor()
@@ -14,18 +15,14 @@ CENTRE_XY = np.array([5000.0, 4000.0])
 
 def synthetic_sats(el_deg, az_deg, frame=FRAME, xy=CENTRE_XY, range_m=2.2e7):
     """Satellites at the given elevation/azimuth seen from the point xy."""
-    el, az = np.radians(el_deg), np.radians(az_deg)
-    enu = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1) * range_m
-    lon, lat = frame.xy_to_lonlat(xy[0], xy[1])
-    return frame.enu_to_ecef(enu, float(lon), float(lat))
+    return satellites_at(el_deg, az_deg, frame, xy, range_m)
 
 
 SATS = synthetic_sats([70, 45, 30, 20, 15, 35, 55, 12], [0, 60, 130, 200, 260, 310, 170, 90])
 
 
 def true_pr(xy, clock_m, sats=SATS, frame=FRAME):
-    r = frame.xy_to_ecef(xy[:, 0], xy[:, 1])
-    return np.linalg.norm(sats[None] - r[:, None], axis=-1) + clock_m[:, None]
+    return true_pseudoranges(xy, clock_m, sats, frame)
 
 
 def test_kf_beats_wls_for_constant_velocity():

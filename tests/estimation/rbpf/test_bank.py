@@ -8,13 +8,7 @@ from scipy.special import logsumexp
 
 from icl_sumo.errors import ConfigError, IclError
 from icl_sumo.estimation.mapmatch import cross_lane_sigma, lane_likelihood
-from icl_sumo.estimation.rbpf import (
-    FastRbpfBank,
-    FixInput,
-    effective_sample_size,
-    fix_input_from_receiver,
-    systematic_resample,
-)
+from icl_sumo.estimation.rbpf import FastRbpfBank, FixInput, effective_sample_size, fix_input_from_receiver, systematic_resample
 from icl_sumo.estimation.rbpf.road import order_and_spans, pair_shift, shift_width
 from icl_sumo.estimation.config import ComputeConfig, RoadConfig
 from icl_sumo.experiment.synthetic import estimation_config, make_scenario, receiver_fixes, road_lanes

@@ -6,10 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from icl_sumo.estimation.rbpf import (
-    common_error_moments,
-    normalise_log_weights,
-)
+from icl_sumo.estimation.rbpf import common_error_moments, normalise_log_weights
 
 
 def test_common_error_moments_are_the_weighted_mean_and_covariance():

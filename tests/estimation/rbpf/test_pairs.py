@@ -6,21 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from icl_sumo.estimation.rbpf import (
-    FixInput,
-    PairStates,
-    PairStore,
-    floor_covariance,
-)
+from icl_sumo.estimation.rbpf import PairStates, PairStore, floor_covariance
 from icl_sumo.estimation.config import ComputeConfig, RoadConfig
-from icl_sumo.experiment.synthetic import estimation_config
+from icl_sumo.experiment.synthetic import estimation_config, small_fix_input
 
 
-def _fix(v=3, s=3, seed=1, keys=None, vel=None):
-    rng = np.random.default_rng(seed)
-    g = rng.normal(0.0, 1.0, (v, 2, s))
-    return FixInput(np.arange(1, s + 1), rng.normal(0.0, 50.0, (v, 2)), np.tile(np.eye(2), (v, 1, 1)), g,
-                    vel_mps=vel, vehicle_key=keys)
+_fix = small_fix_input
 
 
 def _pair_states(keys, p, t_s=0.0, seed=0):

@@ -7,19 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from icl_sumo.estimation.rbpf import (
-    BankState,
-)
+
 from icl_sumo.estimation.rbpf.prediction import predict, predict_bias
-from icl_sumo.experiment.synthetic import estimation_config
+from icl_sumo.experiment.synthetic import estimation_config, small_bank_state
 
 
-def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
-    st = BankState(p, 5.0)
-    rng = np.random.default_rng(seed)
-    st.set_satellites(list(prn), None, rng)
-    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
-    return st, rng
+_state = small_bank_state
 
 
 def test_prediction_decays_the_common_errors_and_advances_the_clock():

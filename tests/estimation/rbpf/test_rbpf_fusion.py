@@ -7,21 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from icl_sumo.experiment.synthetic import small_bank_state
 from icl_sumo.errors import IclError
-from icl_sumo.estimation.rbpf import (
-    BankState,
-    PairStore,
-    fuse,
-    normalise_log_weights,
-)
+from icl_sumo.estimation.rbpf import PairStore, fuse, normalise_log_weights
 
 
-def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
-    st = BankState(p, 5.0)
-    rng = np.random.default_rng(seed)
-    st.set_satellites(list(prn), None, rng)
-    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
-    return st, rng
+_state = small_bank_state
 
 
 def test_fusion_draws_from_the_sources_before_the_call_with_equal_weights():

@@ -7,30 +7,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
-from icl_sumo.estimation.rbpf import (
-    BankState,
-    FixInput,
-    PairStore,
-    Recovery,
-    normalise_log_weights,
-)
+from icl_sumo.estimation.rbpf import PairStore, Recovery, normalise_log_weights
 from icl_sumo.estimation.config import RecoveryConfig
-from icl_sumo.experiment.synthetic import estimation_config
+from icl_sumo.experiment.synthetic import estimation_config, small_bank_state, small_fix_input
 
 
-def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
-    st = BankState(p, 5.0)
-    rng = np.random.default_rng(seed)
-    st.set_satellites(list(prn), None, rng)
-    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
-    return st, rng
+_state = small_bank_state
 
 
-def _fix(v=3, s=3, seed=1, keys=None, vel=None):
-    rng = np.random.default_rng(seed)
-    g = rng.normal(0.0, 1.0, (v, 2, s))
-    return FixInput(np.arange(1, s + 1), rng.normal(0.0, 50.0, (v, 2)), np.tile(np.eye(2), (v, 1, 1)), g,
-                    vel_mps=vel, vehicle_key=keys)
+_fix = small_fix_input
 
 
 def test_recovery_redraws_the_lowest_weights_by_the_ambiguous_share():

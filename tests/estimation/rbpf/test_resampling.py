@@ -7,26 +7,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
-from icl_sumo.estimation.rbpf import (
-    RESAMPLERS,
-    BankState,
-    PairStates,
-    PairStore,
-    draw_ancestors,
-    normalise_log_weights,
-    resample_filters,
-    systematic_draws,
-    systematic_indices,
-)
+from icl_sumo.experiment.synthetic import small_bank_state
+from icl_sumo.estimation.rbpf import RESAMPLERS, PairStates, PairStore, draw_ancestors, normalise_log_weights, resample_filters, systematic_draws, systematic_indices
 from icl_sumo.estimation.rbpf.resampling import effective_sample_size, systematic_resample
 
 
-def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
-    st = BankState(p, 5.0)
-    rng = np.random.default_rng(seed)
-    st.set_satellites(list(prn), None, rng)
-    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
-    return st, rng
+_state = small_bank_state
 
 
 def _pair_states(keys, p, t_s=0.0, seed=0):

@@ -6,19 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from icl_sumo.estimation.rbpf import (
-    FixInput,
-)
+
 from icl_sumo.estimation.rbpf.road import inverse_order, order_and_spans, update_blocks
 from icl_sumo.estimation.config import ComputeConfig
-from icl_sumo.experiment.synthetic import estimation_config
+from icl_sumo.experiment.synthetic import estimation_config, small_fix_input
 
 
-def _fix(v=3, s=3, seed=1, keys=None, vel=None):
-    rng = np.random.default_rng(seed)
-    g = rng.normal(0.0, 1.0, (v, 2, s))
-    return FixInput(np.arange(1, s + 1), rng.normal(0.0, 50.0, (v, 2)), np.tile(np.eye(2), (v, 1, 1)), g,
-                    vel_mps=vel, vehicle_key=keys)
+_fix = small_fix_input
 
 
 def test_update_order_groups_pairs_by_filter_and_blocks_into_runs():

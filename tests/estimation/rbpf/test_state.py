@@ -8,22 +8,13 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
+from icl_sumo.experiment.synthetic import small_bank_state
 from icl_sumo.errors import IclError
-from icl_sumo.estimation.rbpf import (
-    BankState,
-    aligned_columns,
-    normalise_log_weights,
-    prior_draws,
-)
+from icl_sumo.estimation.rbpf import aligned_columns, normalise_log_weights, prior_draws
 from icl_sumo.estimation.rbpf.state import prior_sigmas
 
 
-def _state(n_filters=3, p=8, prn=(3, 7, 11), seed=0):
-    st = BankState(p, 5.0)
-    rng = np.random.default_rng(seed)
-    st.set_satellites(list(prn), None, rng)
-    st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
-    return st, rng
+_state = small_bank_state
 
 
 def test_state_columns_follow_their_satellites_and_new_ones_wait_for_conditioning():
