@@ -30,7 +30,6 @@ a mapping ``{"section.key": value}`` of Python values.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
@@ -50,15 +49,6 @@ __all__ = [
 Overrides = Sequence[str] | Mapping[str, Any] | str | None
 
 
-def _toml_value(value: Any) -> str:
-    """A Python value as TOML text on one line (a list as ``[a, b]``)."""
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    import tomli_w
-
-    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
-
-
 def _override_list(overrides: Overrides) -> list[str]:
     """``overrides`` as ``section.key=value`` strings (a mapping's values written as TOML)."""
     if overrides is None:
@@ -67,13 +57,15 @@ def _override_list(overrides: Overrides) -> list[str]:
         return [overrides]
     if not isinstance(overrides, Mapping):
         return [str(o) for o in overrides]
+    from .config import toml_value  # here, not at import: importing icl_sumo loads only what it must
+
     out = []
     for key, value in overrides.items():
         if isinstance(value, Mapping):
             raise ConfigError(f"overrides: {key} is a table; give its fields one by one, e.g. "
                               f"{{\"{key}.<field>\": value}}")
         try:
-            out.append(f"{key}={_toml_value(value)}")
+            out.append(f"{key}={toml_value(value)}")
         except TypeError:
             raise ConfigError(f"overrides: {key} = {value!r} is not a TOML value (a number, string, bool "
                               f"or a list of them); give it as text, e.g. \"{key}=...\"") from None
@@ -115,9 +107,11 @@ def _grid(grid: Mapping[str, Any] | None) -> dict[str, list[Any]]:
 
 
 def _read_csv(path: Path, **kw) -> "pd.DataFrame":
-    import pandas as pd
+    """The table at ``path`` through the project's readers (one line naming the file when it
+    is damaged: :func:`icl_sumo.settings.files.read_table`)."""
+    from .settings.files import read_table
 
-    return pd.read_csv(path, **kw)
+    return read_table(path, **kw)
 
 
 def _folder(folder: str | Path, marker: str, kind: str, writer: str) -> Path:
@@ -147,7 +141,9 @@ class RunResult:
     @property
     def manifest(self) -> dict:
         """``manifest.json``: status, seeds, versions, timings, the SUMO commands."""
-        return json.loads((self.folder / "manifest.json").read_text(encoding="utf-8"))
+        from .settings.files import read_json
+
+        return read_json(self.folder / "manifest.json", "the run's manifest")
 
     @property
     def status(self) -> str:
@@ -162,8 +158,8 @@ class RunResult:
     def vehicles(self, columns: Sequence[str] | None = None) -> "pd.DataFrame":
         """``vehicles.csv``: one row per recorded step and connected vehicle (``t_s``,
         ``vehicle_id``, truth, ``<mechanism>_err_m``, ...); ``columns`` reads only those."""
-        return _read_csv(self.folder / "vehicles.csv", usecols=list(columns) if columns is not None else None,
-                         dtype={"vehicle_id": str})
+        return _read_csv(self.folder / "vehicles.csv", columns=list(columns or ()),
+                         usecols=list(columns) if columns is not None else None, dtype={"vehicle_id": str})
 
     def report(self, out: str | Path | None = None) -> Path:
         """Write the run's ``report.html`` (:func:`write_report`)."""
@@ -216,8 +212,10 @@ class StudyResult:
 
     def arms(self) -> dict[str, SweepResult]:
         """Each arm's sweep folder by arm name."""
+        from .settings.files import read_json
+
         out = {}
-        for arm in json.loads((self.folder / "study.json").read_text(encoding="utf-8"))["arms"]:
+        for arm in read_json(self.folder / "study.json", "the study's marker")["arms"]:
             folder = self.folder / arm["name"]
             if (folder / "sweep_summary.csv").is_file():
                 out[arm["name"]] = SweepResult(folder, read_sweep(folder))

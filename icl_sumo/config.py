@@ -84,6 +84,19 @@ def shown(value: Any, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def toml_value(value: Any) -> str:
+    """``value`` as TOML on one line, the right-hand side of a ``--set`` (lists as
+    ``[a, b]``, tables as ``{k = v}``, scalars as tomli_w writes them). TypeError for a
+    value TOML cannot hold."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    import tomli_w
+
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
 def toml_text(value: Any) -> str:
     """A list or table value as a user wrote it (TOML inline: ``["raw"]``, ``{a = 1}``),
     for messages; other values as :func:`shown` gives them."""

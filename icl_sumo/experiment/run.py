@@ -500,8 +500,7 @@ def close_abandoned_run(run_dir: Path, signal: str, why: str) -> bool:
     vehicles = run_dir / "vehicles.csv"
     if vehicles.is_file():
         with open(vehicles, "rb+") as f:  # a block cut short by the stop: back to the last whole line
-            data = f.read()
-            f.truncate(data.rfind(b"\n") + 1)
+            f.truncate(_last_line_end(f))
     for tmp in [*run_dir.glob(".*.tmp"), run_dir / SpaceReserve.NAME]:
         tmp.unlink(missing_ok=True)
     manifest.update(status="interrupted", signal=signal, interrupted_by=why)
@@ -512,6 +511,20 @@ def close_abandoned_run(run_dir: Path, signal: str, why: str) -> bool:
             manifest.setdefault("warnings", []).append(f"no summary.csv: {type(exc).__name__}: {exc}")
     atomic_write_json(run_dir / "manifest.json", manifest)
     return True
+
+
+def _last_line_end(f, chunk: int = 1 << 16) -> int:
+    """The offset just past the last newline of the open binary file ``f`` (0 if none),
+    read backwards a chunk at a time: a table of a long run is not read whole."""
+    end = f.seek(0, os.SEEK_END)
+    while end > 0:
+        start = max(0, end - chunk)
+        f.seek(start)
+        i = f.read(end - start).rfind(b"\n")
+        if i >= 0:
+            return start + i + 1
+        end = start
+    return 0
 
 
 def _recorded(vehicles_csv: Path) -> bool:

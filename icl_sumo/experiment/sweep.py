@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 import tomli_w
 
+from ..config import toml_value
 from ..errors import ConfigError, DataError, IclError
 from ..scenario import MOVED_KEYS, Scenario, load_scenario, scenario_to_dict
 from ..settings import check_not_dangling
@@ -185,12 +186,7 @@ def parse_ints(text: str, what: str) -> list[int]:
 
 
 def _point_overrides(overrides: Sequence[str], point: SweepPoint) -> list[str]:
-    return [*overrides, *(f"{k}={_toml_value(v)}" for k, v in point.settings), f"seed={point.seed}"]
-
-
-def _toml_value(v: Any) -> str:
-    """A value as the right-hand side of a ``--set`` (TOML)."""
-    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
+    return [*overrides, *(f"{k}={toml_value(v)}" for k, v in point.settings), f"seed={point.seed}"]
 
 
 def _run_point(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str,
@@ -431,13 +427,14 @@ def sweep(
     todo, differ, damaged = [], [], []
     for pt in points:
         run_dir = out_dir / pt.name
-        if _said_complete(run_dir) and (problem := complete_problem(run_dir)) is not None:
-            damaged.append(f"{pt.name}: {problem}")
-        elif _is_complete(run_dir):
+        problem = complete_problem(run_dir)
+        if problem is None:
             diff = settings_diff(run_dir, wanted[pt.name])
             if diff:
                 differ.append((pt, diff))
             continue
+        if _said_complete(run_dir):  # complete, but its summary is lost or damaged: run again
+            damaged.append(f"{pt.name}: {problem}")
         todo.append(pt)
     if differ:
         pt, diff = differ[0]
@@ -623,9 +620,10 @@ def collect(out_dir: Path, points: Sequence[SweepPoint]) -> pd.DataFrame:
     rows = []
     for pt in points:
         run_dir = Path(out_dir) / pt.name
-        if not _is_complete(run_dir):
+        try:
+            s = run_summary(run_dir)
+        except DataError:  # not complete, or its summary unreadable: not a result
             continue
-        s = run_summary(run_dir)
         s = s[s["vehicle_id"] == "ALL"].drop(columns=["vehicle_id"])
         s.insert(0, "seed", pt.seed)
         for k, v in reversed(pt.settings):

@@ -3,8 +3,6 @@ DataError line that names the file and what is wrong, or in the right result."""
 
 from __future__ import annotations
 
-import os
-
 import pandas as pd
 import pytest
 
@@ -108,11 +106,15 @@ def test_csv_numbers_are_numbers_and_empty_cells_nan(tmp_path):
     assert read_header(path) == ["vehicle_id", "x_m", "y_m"]
 
 
-def test_unreadable_file_is_named(tmp_path):
-    if os.geteuid() == 0:
-        pytest.skip("root reads every file")
+def test_unreadable_file_is_named(tmp_path, monkeypatch):
+    """A file the process may not read (simulated: as root every file is readable, and CI
+    runs as root)."""
     path = tmp_path / "f.json"
     path.write_text("{}")
-    path.chmod(0)
+
+    def denied(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(type(path), "read_bytes", denied)
     with pytest.raises(DataError, match="Permission denied"):
         read_json(path)
