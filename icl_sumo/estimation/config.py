@@ -166,21 +166,38 @@ class EstimationConfig:
         doc="localization mechanisms to run side by side",
     )
     n_particles: int = param(200, lo=2, hi=100_000, doc="particles per RBPF")
-    # The prior of each satellite's common error. "budget": the receivers' error budget for
-    # that satellite now (broadcast accuracy, the Klobuchar delay at its elevation, a
-    # troposphere term; gnss.errors.common_sigma_m), which follows the time of day, the
-    # elevation and gnss.common_scale: 2.9 m RMS per satellite at 07:30 local time, 4.6 m
-    # at noon in this model. "fixed" (the default, the paper's form): prior_sigma_m for
-    # every satellite. A 3 m fixed prior instead of 5 m changed neither the errors nor the
-    # too-wide ellipses of crossroad4 (seeds 1-5: centralized 0.62 / 0.62 m, median NEES
-    # 0.16 / 0.18), so the default stays; the budget matters when common_scale changes.
+    # The prior of each satellite's common error. "budget" (the default): the receivers'
+    # error budget for that satellite now (broadcast accuracy, the Klobuchar delay at its
+    # elevation, a troposphere term; gnss.errors.common_sigma_m), which follows the time of
+    # day, the elevation and gnss.common_scale: 2.9 m RMS per satellite at 07:30 local
+    # time, 4.6 m at noon in this model; with it, the correlation time of that budget
+    # (gnss.errors.common_tau_s: 1,800-2,700 s with the defaults) for the Gauss-Markov
+    # prediction. What a receiver knows, not the simulation's draws. "fixed" (the paper's
+    # form): prior_sigma_m and common_tau_s for every satellite.
     prior: str = param(
-        "fixed", choices=("budget", "fixed"),
+        "budget", choices=("budget", "fixed"),
         doc="prior of each satellite's common error: the receivers' error budget per satellite, or prior_sigma_m",
     )
     prior_sigma_m: float = param(
         5.0, lo=0.01, hi=100.0,
         doc="1-sigma prior of each satellite's common pseudo-range error [m] (prior = fixed, or no budget known)",
+    )
+    # The common errors' dynamics in the filters. "gauss_markov": the process the error
+    # budget describes (each satellite's common error a first-order Gauss-Markov process
+    # of the prior's 1-sigma and correlation time; gnss/errors.py builds the simulated ones
+    # from such processes), so that where the roads say nothing a filter keeps its prior's
+    # width. "random_walk" (the paper's model; the default before issue 24): C += w
+    # sqrt(dt), w ~ N(0, random_walk_sigma_mps^2), which forgets the prior: on ring4
+    # (seed 2, 60 s) decentralized went from 3.97 m to 1.40 m, below the raw 1.47 m, with
+    # the Gauss-Markov prior and the budget together (issue 24's measurements).
+    dynamics: str = param(
+        "gauss_markov", choices=("gauss_markov", "random_walk"),
+        doc="the common errors' prediction: the error budget's Gauss-Markov process, or the paper's random walk",
+    )
+    common_tau_s: float = param(
+        1800.0, lo=1.0, hi=1e7,
+        doc="correlation time of the common errors [s] for the Gauss-Markov prediction when the budget gives none "
+            "(prior = fixed; the ionosphere residual's 30 min, gnss.iono_tau_s)",
     )
     # The physical drift of the common errors (the GNSS model's Gauss-Markov processes,
     # measured as the RMS of their 0.5 s increments over 600 s, seeds 1-2, 11:30 and 12:20
@@ -192,11 +209,11 @@ class EstimationConfig:
         0.1,
         lo=0.0,
         hi=10.0,
-        doc="random-walk sigma of the common errors [m/sqrt(s)]: C += w*sqrt(dt) (physical drift 0.06-0.13)",
+        doc="dynamics = random_walk: sigma of the common errors' walk [m/sqrt(s)]: C += w*sqrt(dt) (physical drift 0.06-0.13)",
     )
     bias_tau_s: float = param(
         0.0, lo=0.0, hi=1e7,
-        doc="0: random walk (the paper); > 0: the prediction also pulls C back to 0 (the raw fix) with this time constant [s]",
+        doc="dynamics = random_walk: 0 the plain walk (the paper); > 0 it also pulls C back to 0 (the raw fix) with this time constant [s]",
     )
     resample_ess_fraction: float = param(
         0.5, lo=0.0, hi=1.0, doc="resample (systematic) when ESS < this fraction of n_particles"

@@ -108,7 +108,7 @@ class FastFilters:
         self._t_last = float(t_s)
         bank = self.bank
         parents = [bank.row_of(pk) if pk is not None else -1 for pk in plan.parent_keys]
-        bank.set_satellites(fix.prn, fix.prior_sigma_m)
+        bank.set_satellites(fix.prn, fix.prior_sigma_m, fix.prior_tau_s)
         bank.set_filters(plan.keys, parents)
         res = bank.step(dt, plan.pair_filter, plan.pair_vehicle, fix, fusion=plan.fusion)
         v = fix.n_vehicles
@@ -166,7 +166,7 @@ class ExactFilters:
         ok = np.broadcast_to(np.asarray(obs.valid, bool), (v, s))
         filters = [self.filters[k] for k in plan.keys]
         for flt in filters:
-            flt.predict(t_s, obs.prn, fix.prior_sigma_m)
+            flt.predict(t_s, obs.prn, fix.prior_sigma_m, fix.prior_tau_s)
         if plan.fusion is not None:
             self._fuse(filters, plan.fusion, obs.sat_ecef_m, {vid: i for i, vid in enumerate(ids)}, sig)
         f = len(plan.keys)

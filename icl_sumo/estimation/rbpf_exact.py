@@ -152,15 +152,16 @@ class ExactRbpf:
         self.predict(t_s, prn)
         return self.update(vehicle_ids, pr_m, sat_ecef_m, sigma_m, valid)
 
-    def predict(self, t_s: float, prn: Sequence[int], prior_sigma_m=None) -> None:
+    def predict(self, t_s: float, prn: Sequence[int], prior_sigma_m=None, prior_tau_s=None) -> None:
         """The satellites of ``t_s`` (a new one's column from the prior), and the common
         errors predicted to ``t_s``; on the first call the particles are drawn from the prior.
         ``prior_sigma_m[S]``: each satellite's prior 1-sigma (None: ``estimation.prior_sigma_m``;
-        as :meth:`FastRbpfBank.set_satellites`)."""
+        as :meth:`FastRbpfBank.set_satellites`); ``prior_tau_s[S]`` their correlation times."""
         cfg = self.config
         prn = np.asarray(prn, dtype=int).ravel()
         p = self.n_particles
         self._prior = prior_sigmas(prn, prior_sigma_m, cfg.prior_sigma_m)
+        self._tau = prior_sigmas(prn, prior_tau_s, cfg.common_tau_s)
         # satellites, then (first step) the prior: same order as the fast bank
         self._set_satellites(prn)
         self._first = self.bias_m is None
@@ -168,7 +169,7 @@ class ExactRbpf:
             self.bias_m = prior_draws(self._prior, (p, len(prn)), self.rng)  # a new filter of the fast bank
         self._dt = 0.0 if self._t_s is None else float(t_s) - self._t_s
         self._t_s = float(t_s)
-        self.bias_m = predict_bias(self.bias_m, self._dt, cfg, self.rng)
+        self.bias_m = predict_bias(self.bias_m, self._dt, cfg, self.rng, self._prior, self._tau)
 
     def import_particles(self, bias_m: np.ndarray, ancestor: np.ndarray, sat_ecef_m: np.ndarray, sigma_m=None) -> None:
         """ICL fusion: particles ``bias_m[P, S]`` replace the predicted set, with equal weights.

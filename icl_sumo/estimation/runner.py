@@ -213,6 +213,7 @@ class MechanismRunner:
             vehicle_key=self._vehicle_keys(inputs.vehicle_ids),
             heading_deg=self._headings(float(inputs.t_s), inputs.vehicle_ids, getattr(inputs.fix, "vel_mps", None)),
             prior_sigma_m=obs.common_sigma_m if cfg.prior == "budget" else None,
+            prior_tau_s=getattr(obs, "common_tau_s", None) if cfg.prior == "budget" else None,
         )
         if update:
             self._last_prn = set(inputs.prn.tolist())

@@ -98,6 +98,27 @@ def common_sigma_m(cfg: GnssConfig, el_deg, klobuchar_m) -> np.ndarray:
     return cfg.common_scale * np.sqrt(cfg.sat_clock_orbit_sigma_m**2 + iono**2 + trop**2)
 
 
+def common_tau_s(cfg: GnssConfig, el_deg, klobuchar_m) -> np.ndarray:
+    """The correlation time of each satellite's common error that a receiver assumes from
+    its error budget, ``[S]`` [s]: the one first-order Gauss-Markov process with the
+    budget's variance (:func:`common_sigma_m`) and the same variance of short increments
+    as the sum of its parts, ``tau = sum_k sigma_k^2 / sum_k (sigma_k^2 / tau_k)`` over
+    the clock and orbit (``sat_clock_orbit_tau_s``), ionosphere (``iono_tau_s``) and
+    troposphere (``tropo_tau_s``) terms (each part's increments over ``dt << tau_k`` have
+    the variance ``2 sigma_k^2 dt / tau_k``). With the defaults: about 1,800-2,700 s, the
+    ionosphere's 30 min where its residual dominates (daytime), towards the clock's 2 h
+    where it does not. ``el_deg[S]``, ``klobuchar_m[S]``; the budget's figures, not the
+    simulation's draws. A zero budget (``zero_noise``) gives the clock's time."""
+    iono2 = np.square(cfg.iono_residual_fraction * np.asarray(klobuchar_m, float))
+    trop2 = np.square(cfg.tropo_zenith_sigma_m * tropo_mapping(el_deg))
+    clk2 = np.full(np.shape(iono2), cfg.sat_clock_orbit_sigma_m**2)
+    var = clk2 + iono2 + trop2
+    rate = clk2 / cfg.sat_clock_orbit_tau_s + iono2 / cfg.iono_tau_s + trop2 / cfg.tropo_tau_s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tau = var / rate
+    return np.where(np.isfinite(tau) & (tau > 0), tau, cfg.sat_clock_orbit_tau_s)
+
+
 class CommonErrorModel:
     """Common (satellite) errors, keyed by PRN, evolving with time.
 

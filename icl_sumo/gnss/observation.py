@@ -23,7 +23,8 @@ class GnssObservation:
     the non-common 1-sigma a receiver assumes for its weights [m]; ``common_sigma_m[S]``
     (optional) the 1-sigma of each satellite's common error in the receivers' error budget
     (:func:`icl_sumo.gnss.errors.common_sigma_m`: broadcast accuracy, Klobuchar, troposphere)
-    [m], None when unknown.
+    [m], None when unknown; ``common_tau_s[S]`` (optional) the correlation time of each
+    satellite's common error in that budget (:func:`icl_sumo.gnss.errors.common_tau_s`) [s].
     """
 
     t_s: float
@@ -34,6 +35,7 @@ class GnssObservation:
     valid: np.ndarray
     sigma_m: np.ndarray
     common_sigma_m: np.ndarray | None = None
+    common_tau_s: np.ndarray | None = None
 
     @property
     def n_vehicles(self) -> int:
@@ -44,4 +46,4 @@ class GnssObservation:
         i = np.asarray(idx, int)
         return GnssObservation(self.t_s, self.t_gps_s, self.prn, self.sat_ecef_m,
                                np.asarray(self.pr_m)[i], np.asarray(self.valid)[i], np.asarray(self.sigma_m)[i],
-                               self.common_sigma_m)
+                               self.common_sigma_m, self.common_tau_s)

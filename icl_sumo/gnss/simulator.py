@@ -21,7 +21,7 @@ from ..network.geo import GeoFrame, elevation_azimuth
 from ..settings import data_file
 from .config import GnssConfig
 from .ephemeris import Ephemeris
-from .errors import CommonErrorModel, NonCommonErrorModel, common_sigma_m
+from .errors import CommonErrorModel, NonCommonErrorModel, common_sigma_m, common_tau_s
 from .observation import GnssObservation
 from .receiver import ReceiverBank, ReceiverFix
 from .time import utc_to_gps_s
@@ -124,8 +124,9 @@ class GnssSimulator:
         common_vs = common[None, :] + dxy @ self.common.gradient_m_per_m.T
         pr = rho + clock[:, None] + common_vs + noncommon
         valid = np.ones(pr.shape, bool)
-        budget = common_sigma_m(self.cfg, el, self.common.components_m.get("klobuchar", np.zeros(prn.size)))
-        observed = GnssObservation(float(t_s), t_gps, prn, sat, pr, valid, sigma, budget)
+        klob = self.common.components_m.get("klobuchar", np.zeros(prn.size))
+        budget, budget_tau = common_sigma_m(self.cfg, el, klob), common_tau_s(self.cfg, el, klob)
+        observed = GnssObservation(float(t_s), t_gps, prn, sat, pr, valid, sigma, budget, budget_tau)
         truth = GnssTruth(el, az, common, common_vs, noncommon, clock, np.stack([x, y], axis=-1))
         return GnssEpoch(observed, truth)
 

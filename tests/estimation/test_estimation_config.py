@@ -30,7 +30,7 @@ def test_the_sub_sections_are_read_from_their_own_tables(tmp_path):
 def test_defaults():
     est = EstimationConfig()
     assert est.mechanisms == ("raw", "centralized", "decentralized", "icl") and est.n_particles == 200
-    assert est.filter_kind == "fast" and est.update_every == 5 and est.prior == "fixed"
+    assert est.filter_kind == "fast" and est.update_every == 5 and est.prior == "budget" and est.dynamics == "gauss_markov"
     assert est.road.enabled and est.road.conditioning and est.compute.store_float32
     assert CentralizedConfig().n_particles == 0 and IclConfig().n_particles == 0  # 0: estimation.n_particles
     assert EstimationConfig(mechanisms=["raw", "icl"]).mechanisms == ("raw", "icl")  # a list becomes a tuple

@@ -93,7 +93,7 @@ def test_a_split_copies_its_parent_and_a_new_key_starts_from_the_prior(kind, cas
     'a' does; a fresh key with the same members starts from the prior and does not."""
     _, sc, _ = case
     fs = _filters(kind, case, estimation_config(n_particles=40, road=RoadConfig(conditioning=False),
-                                                random_walk_sigma_mps=0.0))
+                                                dynamics="random_walk", random_walk_sigma_mps=0.0))
     for k in range(0, 30, 3):
         fi, inp = _epoch(case, k)
         fs.update(sc.t_s[k], _plan(["a"], ["a"], [0, 0], [0, 1], [0, 1, -1, -1]), fi, inp)

@@ -89,7 +89,7 @@ class FastRbpfBank:
         self.lane_map = lane_map
         self.rng = rng
         self.n_particles = int(config.n_particles)
-        self.state = BankState(self.n_particles, config.prior_sigma_m)
+        self.state = BankState(self.n_particles, config.prior_sigma_m, config.common_tau_s)
         self.pairs = PairStore(self.n_particles)
         self.recovery = Recovery(config)
         self.last_pairs: tuple[np.ndarray, np.ndarray] | None = None
@@ -116,12 +116,14 @@ class FastRbpfBank:
         """Row of filter ``key``, or -1 if the bank has no such filter."""
         return self.state.row_of(key)
 
-    def set_satellites(self, prn: Sequence[int], prior_sigma_m=None) -> None:
+    def set_satellites(self, prn: Sequence[int], prior_sigma_m=None, prior_tau_s=None) -> None:
         """Make the particle columns the satellites ``prn`` (in that order).
 
         ``prior_sigma_m[S]``: each satellite's prior 1-sigma now (the receivers' error
         budget, :attr:`FixInput.prior_sigma_m`); None (or a value that is not a positive
-        number): ``estimation.prior_sigma_m``. Kept PRNs keep their columns; a new PRN's
+        number): ``estimation.prior_sigma_m``; ``prior_tau_s[S]`` the correlation time of
+        each satellite's common error in that budget (None: ``estimation.common_tau_s``),
+        for the Gauss-Markov prediction. Kept PRNs keep their columns; a new PRN's
         column is drawn from its prior ``N(0, prior_sigma^2)`` for every filter and particle
         (one draw of shape ``[F, P, n_new]``); PRNs no longer listed are dropped. At the next :meth:`update`
         whose fixes carry the residual terms, those draws become draws from the new
@@ -129,7 +131,7 @@ class FastRbpfBank:
         (:func:`.prediction.condition_new_columns`), so that a satellite that rises does not move the
         particles' positions by a prior draw.
         """
-        self.state.set_satellites(prn, prior_sigma_m, self.rng)
+        self.state.set_satellites(prn, prior_sigma_m, self.rng, prior_tau_s)
 
     def set_filters(self, keys: Sequence[Hashable], parents: Sequence[int] | None = None) -> None:
         """Make the bank's filters ``keys`` (in that order).
@@ -209,7 +211,7 @@ class FastRbpfBank:
         predicted sets before this update's likelihoods (ICL).
         """
         cfg = self.config
-        self.set_satellites(fix.prn, fix.prior_sigma_m)
+        self.set_satellites(fix.prn, fix.prior_sigma_m, fix.prior_tau_s)
         self.predict(dt_s)
         pf = np.asarray(pair_filter, dtype=int).ravel()
         pv = np.asarray(pair_vehicle, dtype=int).ravel()

@@ -41,6 +41,9 @@ class FixInput:
     prior_sigma_m: ``[S]`` optional 1-sigma prior of each satellite's common error (the
         receivers' error budget, :attr:`GnssObservation.common_sigma_m`); None: the scalar
         ``estimation.prior_sigma_m``.
+    prior_tau_s: ``[S]`` optional correlation time of each satellite's common error in
+        that budget (:attr:`GnssObservation.common_tau_s`) [s]; None: the scalar
+        ``estimation.common_tau_s``.
     """
 
     prn: np.ndarray
@@ -53,6 +56,7 @@ class FixInput:
     vehicle_key: np.ndarray | None = None
     heading_deg: np.ndarray | None = None
     prior_sigma_m: np.ndarray | None = None
+    prior_tau_s: np.ndarray | None = None
 
     @property
     def keys(self) -> np.ndarray:
@@ -79,6 +83,7 @@ class FixInput:
             self.keys[idx],
             None if self.heading_deg is None else np.asarray(self.heading_deg)[idx],
             self.prior_sigma_m,
+            self.prior_tau_s,
         )
 
 
@@ -125,6 +130,7 @@ def fix_input_from_receiver(
     vehicle_key=None,
     heading_deg=None,
     prior_sigma_m=None,
+    prior_tau_s=None,
 ) -> FixInput:
     """A :class:`FixInput` from a :class:`icl_sumo.gnss.receiver.ReceiverFix`.
 
@@ -133,8 +139,8 @@ def fix_input_from_receiver(
     (one :func:`~icl_sumo.gnss.solution.kf_update` at the fix, used only for its
     ``innovation_m`` and ``h``), and ``A_i`` from :func:`residual_information`.
     Without them the fast filter uses the road likelihood only. ``vehicle_key[V]``,
-    ``heading_deg[V]``, ``prior_sigma_m[S]``: :attr:`FixInput.vehicle_key`,
-    :attr:`FixInput.heading_deg`, :attr:`FixInput.prior_sigma_m`.
+    ``heading_deg[V]``, ``prior_sigma_m[S]``, ``prior_tau_s[S]``: :attr:`FixInput.vehicle_key`,
+    :attr:`FixInput.heading_deg`, :attr:`FixInput.prior_sigma_m`, :attr:`FixInput.prior_tau_s`.
     """
     xy = np.asarray(fix.xy_m, float)
     g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))
@@ -142,7 +148,8 @@ def fix_input_from_receiver(
     vel = None if vel is None else np.asarray(vel, float)
     if pr_m is None or sat_ecef_m is None or frame is None:
         return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, vel_mps=vel,
-                        vehicle_key=vehicle_key, heading_deg=heading_deg, prior_sigma_m=prior_sigma_m)
+                        vehicle_key=vehicle_key, heading_deg=heading_deg, prior_sigma_m=prior_sigma_m,
+                        prior_tau_s=prior_tau_s)
 
     pr = np.atleast_2d(np.asarray(pr_m, float))
     v, s = pr.shape
@@ -157,5 +164,5 @@ def fix_input_from_receiver(
     a[~good] = 0.0
     nu = np.where(ok & good[:, None], up.innovation_m, 0.0)
     return FixInput(np.asarray(prn, int), xy, np.asarray(fix.cov_xy_m2, float), g, a, nu, vel, vehicle_key, heading_deg,
-                    prior_sigma_m)
+                    prior_sigma_m, prior_tau_s)
 

@@ -12,10 +12,29 @@ import numpy as np
 from .inputs import FixInput
 
 
-def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generator) -> np.ndarray:
-    """The common-error prediction shared by the fast and the exact filter, ``[..., S]``."""
+def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generator, sigma_m=None,
+                 tau_s=None) -> np.ndarray:
+    """The common-error prediction shared by the fast and the exact filter, ``[..., S]``.
+
+    ``estimation.dynamics = "gauss_markov"`` (the default): each satellite's common error is
+    the first-order Gauss-Markov process of the receivers' error budget, discretised
+    exactly, ``C <- a C + sqrt(1 - a^2) sigma w`` with ``a = exp(-dt / tau)``, ``sigma_m[S]``
+    and ``tau_s[S]`` the budget's 1-sigma and correlation time of each column
+    (:func:`icl_sumo.gnss.errors.common_sigma_m`, :func:`~icl_sumo.gnss.errors.common_tau_s`;
+    None: ``estimation.prior_sigma_m``, ``estimation.common_tau_s``): a filter that the
+    roads tell nothing keeps the prior's width instead of spreading without bound.
+    ``"random_walk"`` (the paper's): ``C <- C + sigma_rw sqrt(dt) w`` (pulled back to 0 with
+    ``bias_tau_s`` when it is positive). One standard-normal draw of the particles' shape
+    either way (none when ``dt = 0``)."""
     dt = max(float(dt_s), 0.0)
     out = bias_m
+    if getattr(config, "dynamics", "random_walk") == "gauss_markov":
+        if dt <= 0.0 or not out.size:
+            return out
+        sig = np.asarray(config.prior_sigma_m if sigma_m is None else sigma_m, float)
+        tau = np.asarray(config.common_tau_s if tau_s is None else tau_s, float)
+        a = np.exp(-dt / tau)
+        return out * a + (sig * np.sqrt(1.0 - a * a)) * rng.standard_normal(out.shape)
     if config.bias_tau_s > 0.0 and out.size:
         out = out * np.exp(-dt / config.bias_tau_s)
     sig = config.random_walk_sigma_mps * np.sqrt(dt)
@@ -26,15 +45,11 @@ def predict_bias(bias_m: np.ndarray, dt_s: float, config, rng: np.random.Generat
 
 
 def predict(state, dt_s: float, config, rng: np.random.Generator) -> None:
-    """A bank's prediction (``state``: :class:`.state.BankState`): ``C <- a C + sigma_rw *
-    sqrt(dt) * N(0, 1)`` (one draw ``[F, P, S]``, :func:`predict_bias`), and the bank's
-    clock advanced by ``dt_s``.
-
-    ``a = 1`` (random walk, the paper's model) unless ``bias_tau_s > 0``, then
-    ``a = exp(-dt / tau)``: directions the roads do not constrain relax back to the
-    prior mean instead of drifting without bound.
-    """
-    state.bias_m = predict_bias(state.bias_m, dt_s, config, rng)
+    """A bank's prediction (``state``: :class:`.state.BankState`): the common errors'
+    Gauss-Markov (or random-walk) step with each column's prior 1-sigma and correlation
+    time (one draw ``[F, P, S]``, :func:`predict_bias`), and the bank's clock advanced by
+    ``dt_s``."""
+    state.bias_m = predict_bias(state.bias_m, dt_s, config, rng, state.prior_sigma_m, state.prior_tau_s)
     state.dt_s = max(float(dt_s), 0.0)
     state.t_s += state.dt_s
 

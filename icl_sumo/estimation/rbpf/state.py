@@ -65,19 +65,22 @@ class BankState:
     Attributes
     ----------
     keys: the filters' keys in row order; prn: ``[S]`` the columns' satellites;
-    prior_sigma_m: ``[S]`` each column's prior 1-sigma now [m]; bias_m: ``[F, P, S]`` the
+    prior_sigma_m: ``[S]`` each column's prior 1-sigma now [m]; prior_tau_s: ``[S]`` the
+    correlation time of each column's common error now [s]; bias_m: ``[F, P, S]`` the
     particles (common pseudo-range errors) [m]; log_w: ``[F, P]`` normalised log-weights;
     fresh: ``[F]`` rows started from the prior, not yet updated; rise_wait: ``[F, S]``
     columns drawn from the prior at a rise, not yet conditioned; t_s: the bank's clock
     (the sum of its predictions' dt) [s]; dt_s: the last prediction's dt [s].
     """
 
-    def __init__(self, n_particles: int, default_prior_sigma_m) -> None:
+    def __init__(self, n_particles: int, default_prior_sigma_m, default_tau_s: float = 1800.0) -> None:
         self.n_particles = int(n_particles)
         self.default_prior_sigma_m = default_prior_sigma_m  # estimation.prior_sigma_m
+        self.default_tau_s = float(default_tau_s)  # estimation.common_tau_s
         self.keys: list[Hashable] = []
         self.prn = np.zeros(0, dtype=int)
         self.prior_sigma_m = np.zeros(0)
+        self.prior_tau_s = np.zeros(0)
         self.bias_m = np.zeros((0, self.n_particles, 0))
         self.log_w = np.zeros((0, self.n_particles))
         self.fresh = np.zeros(0, dtype=bool)
@@ -94,16 +97,18 @@ class BankState:
         """Row of filter ``key``, or -1 if there is no such filter."""
         return self._index.get(key, -1)
 
-    def set_satellites(self, prn: Sequence[int], prior_sigma_m, rng: np.random.Generator) -> None:
+    def set_satellites(self, prn: Sequence[int], prior_sigma_m, rng: np.random.Generator, prior_tau_s=None) -> None:
         """Make the columns the satellites ``prn`` (in that order); ``prior_sigma_m[S]``: each
         satellite's prior 1-sigma now (None, or a value that is not a positive number:
         ``estimation.prior_sigma_m``). A new PRN's column is drawn from its prior for every
         filter and particle (one draw of shape ``[F, P, n_new]``) and waits for its
-        conditioning (:attr:`rise_wait`)."""
+        conditioning (:attr:`rise_wait`). ``prior_tau_s[S]``: each satellite's correlation
+        time (None, or not a positive number: ``estimation.common_tau_s``)."""
         prn = np.asarray(prn, dtype=int).ravel()
         if len(np.unique(prn)) != len(prn):
             raise IclError(f"duplicate PRNs in the step's satellite list {prn.tolist()}; fix: pass each satellite once")
         self.prior_sigma_m = prior_sigmas(prn, prior_sigma_m, self.default_prior_sigma_m)
+        self.prior_tau_s = prior_sigmas(prn, prior_tau_s, self.default_tau_s)
         if np.array_equal(prn, self.prn):
             return
         f = self.bias_m.shape[0]
