@@ -7,10 +7,13 @@ With ``agreement.csv``, the overall row of each filter mechanism also gets
 ``spread_m`` (the mean over recorded epochs of the spread of the vehicles' position-domain
 common-error estimates) and ``common_rmse_m`` (their RMSE against the true common errors,
 pooled over vehicle-epochs).
+Every ``<mech>_nees`` column gives the consistency of that mechanism's reported covariances:
+the coverage of its 50, 68, 95 and 99 % ellipses and the median NEES (:func:`consistency`).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +22,30 @@ import pandas as pd
 ERR_SUFFIX = "_err_m"
 
 
+def nees_quantile(p):
+    """The ``p`` quantile of chi2 with 2 degrees of freedom, the NEES of an honest 2-D
+    covariance, in closed form: the chi2(2) CDF is ``1 - exp(-x / 2)``, so the quantile is
+    ``-2 ln(1 - p)`` (exact; equal to ``scipy.stats.chi2.ppf(p, 2)`` to rounding). ``p``:
+    a float or an array of levels in [0, 1)."""
+    if np.ndim(p) == 0:
+        return -2.0 * math.log1p(-float(p))
+    return -2.0 * np.log1p(-np.asarray(p, dtype=float))
+
+
+#: The ellipse levels whose coverage the summary keeps (column ``coverage<percent>``).
+COVERAGE_LEVELS = (0.50, 0.68, 0.95, 0.99)
+
 #: NEES below which an honest 2-D covariance holds the truth 95 % of the time (chi2(2) 95 %).
-NEES_95 = 5.991464547107979
+NEES_95 = nees_quantile(0.95)
+
+
+def coverage_column(level: float) -> str:
+    """``coverage95`` for 0.95: the summary's column of the coverage of that ellipse."""
+    return f"coverage{round(100 * level):d}"
+
+
+#: The consistency columns of the summary, in their order (:func:`consistency`).
+CONSISTENCY_COLUMNS = (*(coverage_column(q) for q in COVERAGE_LEVELS), "nees_median", "n_nees")
 
 
 def error_columns(columns) -> list[str]:
@@ -42,20 +67,24 @@ def stats(err: pd.Series) -> dict:
 
 
 def consistency(nees: pd.Series) -> dict:
-    """coverage95 (share of finite NEES <= :data:`NEES_95`; 0.95 when honest),
+    """coverage50, coverage68, coverage95 and coverage99 (share of finite NEES inside the
+    ellipse of that level, NEES <= :func:`nees_quantile`; the level itself when the
+    covariances are honest, more when they are too wide, less when too narrow),
     nees_median (1.39 for chi2(2), the median of an honest NEES) and n_nees (how many
-    finite values both rest on: epochs without a covariance, e.g. held ones, have none)."""
+    finite values they rest on: epochs without a covariance, e.g. held ones, have none)."""
     v = nees.dropna().to_numpy()
     if v.size == 0:
-        return {"coverage95": np.nan, "nees_median": np.nan, "n_nees": 0}
-    return {"coverage95": float(np.mean(v <= NEES_95)), "nees_median": float(np.median(v)), "n_nees": int(v.size)}
+        return {**{coverage_column(q): np.nan for q in COVERAGE_LEVELS}, "nees_median": np.nan, "n_nees": 0}
+    cover = {coverage_column(q): float(np.mean(v <= nees_quantile(q))) for q in COVERAGE_LEVELS}
+    return {**cover, "nees_median": float(np.median(v)), "n_nees": int(v.size)}
 
 
 def summarize(table: pd.DataFrame) -> pd.DataFrame:
     """Long table: one row per (vehicle_id or ``ALL``, mechanism) with rmse/mean/p95/n.
 
     ``reduction_pct`` = 100 * (1 - rmse / rmse_raw) for the same vehicle (or overall); with
-    ``<mech>_nees`` columns also ``coverage95`` and ``nees_median`` (:func:`consistency`).
+    ``<mech>_nees`` columns also :data:`CONSISTENCY_COLUMNS` (coverage50 .. coverage99,
+    nees_median, n_nees; :func:`consistency`).
     """
     rows = []
     cols = error_columns(table.columns)
@@ -68,13 +97,14 @@ def summarize(table: pd.DataFrame) -> pd.DataFrame:
             rows.append({"vehicle_id": str(vid), "mechanism": mech, **stats(group[col]), **extra(group)})
     columns = ["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n"]
     if any(f"{c[: -len(ERR_SUFFIX)]}_nees" in table.columns for c in cols):
-        columns += ["coverage95", "nees_median", "n_nees"]
+        columns += list(CONSISTENCY_COLUMNS)
     out = pd.DataFrame(rows, columns=columns)
     if "raw" in set(out["mechanism"]):
         raw = out[out["mechanism"] == "raw"].set_index("vehicle_id")["rmse_m"]
         base = out["vehicle_id"].map(raw)
         out["reduction_pct"] = np.where(out["mechanism"] == "raw", 0.0, 100.0 * (1.0 - out["rmse_m"] / base))
-    return out.round({"rmse_m": 4, "mean_m": 4, "p95_m": 4, "reduction_pct": 2, "coverage95": 4, "nees_median": 3})
+    digits = {"rmse_m": 4, "mean_m": 4, "p95_m": 4, "reduction_pct": 2, "nees_median": 3}
+    return out.round({**digits, **{coverage_column(q): 4 for q in COVERAGE_LEVELS}})
 
 
 def agreement_summary(agreement: pd.DataFrame) -> pd.DataFrame:

@@ -1,5 +1,6 @@
 """The summary's numbers: error statistics and reduction per vehicle and overall, and the
-consistency of the reported covariances (coverage of the 95 % ellipse, NEES median)."""
+consistency of the reported covariances (coverage of the 50 / 68 / 95 / 99 % ellipses,
+NEES median)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,14 @@ import pytest
 from scipy import stats as sps
 
 from icl_sumo.experiment.record import nees
-from icl_sumo.report.summary import NEES_95, consistency, summarize
+from icl_sumo.report.summary import (
+    COVERAGE_LEVELS,
+    NEES_95,
+    consistency,
+    coverage_column,
+    nees_quantile,
+    summarize,
+)
 
 
 def test_nees_is_the_mahalanobis_distance_of_the_error():
@@ -39,6 +47,26 @@ def test_consistency_of_honest_and_overconfident_covariances():
     assert consistency(pd.Series([np.nan]))["n_nees"] == 0
 
 
+def test_nees_quantiles_are_those_of_chi2_with_two_degrees_of_freedom():
+    levels = np.array([0.05, 0.5, 0.68, 0.95, 0.99])
+    assert nees_quantile(levels) == pytest.approx(sps.chi2.ppf(levels, 2), rel=1e-12)
+    assert nees_quantile(0.95) == NEES_95 == pytest.approx(5.991464547107979, rel=1e-14)
+    assert [coverage_column(q) for q in COVERAGE_LEVELS] == ["coverage50", "coverage68", "coverage95", "coverage99"]
+
+
+def test_coverage_at_every_level_is_nominal_when_honest_and_one_when_too_wide():
+    rng = np.random.default_rng(24)
+    honest = pd.Series(rng.chisquare(2, 20_000))
+    c = consistency(honest)
+    for q in COVERAGE_LEVELS:
+        assert c[coverage_column(q)] == pytest.approx(q, abs=0.01)
+    wide = consistency(honest * 0.25)  # ellipses twice as wide as they should be
+    assert wide["coverage95"] == pytest.approx(1.0, abs=0.002)
+    assert wide["coverage50"] == pytest.approx(sps.chi2(2).cdf(nees_quantile(0.5) / 0.25), abs=0.01)
+    empty = consistency(pd.Series([np.nan, np.nan]))
+    assert empty["n_nees"] == 0 and all(np.isnan(empty[coverage_column(q)]) for q in COVERAGE_LEVELS)
+
+
 def test_summary_rows_reduction_and_consistency_columns():
     t = pd.DataFrame({
         "vehicle_id": ["a", "a", "b", "b"],
@@ -53,3 +81,10 @@ def test_summary_rows_reduction_and_consistency_columns():
     assert s.loc[("ALL", "cen"), "reduction_pct"] == pytest.approx(100 * (1 - np.sqrt(2.5) / np.sqrt(10.0)), abs=0.01)
     assert s.loc[("ALL", "cen"), "n_nees"] == 3 and s.loc[("ALL", "cen"), "coverage95"] == pytest.approx(2 / 3, abs=1e-4)
     assert s.loc[("b", "cen"), "n_nees"] == 1
+    assert s.loc[("ALL", "cen"), "coverage50"] == pytest.approx(1 / 3, abs=1e-4)  # NEES 1.0 <= 1.386
+    assert s.loc[("ALL", "cen"), "coverage99"] == pytest.approx(1.0) and s.loc[("a", "cen"), "coverage68"] == 0.5
+    # the existing columns keep their order, the new coverages around coverage95
+    assert list(s.reset_index().columns) == ["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n",
+                                             "coverage50", "coverage68", "coverage95", "coverage99",
+                                             "nees_median", "n_nees", "reduction_pct"]
+    assert summarize(t.drop(columns=["cen_nees"])).columns[-1] == "reduction_pct"
