@@ -11,6 +11,8 @@
   against the configured curve;
 - ``consistency.png``: per mechanism over time, the share of vehicles whose truth lies
   inside their 95 % ellipse (0.95 when the covariances are honest) and the median NEES;
+- ``calibration.png``: per mechanism, the coverage of its ellipses against their nominal
+  level (a reliability diagram) and the NEES histogram against the chi2(2) density;
 - ``host_track.png``: a replayed host's recorded track and SUMO's positions of it over
   the network's lanes (runs with a ``[host]``).
 
@@ -188,6 +190,76 @@ def plot_consistency(table: pd.DataFrame, png: Path, n_bins: int = 40, title: st
     return _save(plt, fig, png)
 
 
+#: The nominal levels of the reliability diagram of :func:`plot_calibration`.
+CALIBRATION_LEVELS = np.r_[np.arange(1, 20) / 20, 0.99]
+
+
+def calibration_curve(nees: np.ndarray, levels=CALIBRATION_LEVELS) -> np.ndarray:
+    """The empirical coverage of the ellipses of each of ``levels`` (shape (L,)): the share
+    of the finite ``nees`` (shape (N,)) at or below the chi2(2) quantile of the level; NaN
+    at every level without a finite value. Honest covariances give ``levels`` back."""
+    from .summary import nees_quantile
+
+    v = np.asarray(nees, dtype=float)
+    v = np.sort(v[np.isfinite(v)])
+    if v.size == 0:
+        return np.full(len(levels), np.nan)
+    return np.searchsorted(v, nees_quantile(levels), side="right") / v.size
+
+
+def plot_calibration(table: pd.DataFrame, png: Path, n_bins: int = 48, title: str = "") -> Path:
+    """Calibration of the reported covariances, one line per mechanism with ``<mech>_nees``
+    (all vehicles and epochs; epochs without a covariance left out).
+
+    Left: the empirical coverage of the ellipses against their nominal level, 0.05 .. 0.99
+    (:func:`calibration_curve`; on the diagonal when honest, above it when the ellipses are
+    too wide, below when too narrow). Right: the NEES histogram over ``n_bins`` log-spaced
+    bins, as a density per unit ln NEES (``x f(x)``, so that areas read off a log axis),
+    against that of chi2(2), ``x exp(-x / 2) / 2``; the bins span at least 0.01 .. 30 and
+    the finite positive NEES between their 0.1 and 99.9 % quantiles (values beyond are
+    left out of the histogram, not of the coverage)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.4), dpi=120)
+    mechs = [m for m in _mechanisms(table.columns) if f"{m}_nees" in table.columns]
+    values = {m: table[f"{m}_nees"].to_numpy(float) for m in mechs}
+    values = {m: v[np.isfinite(v)] for m, v in values.items()}
+    values = {m: v for m, v in values.items() if v.size}
+    positive = np.concatenate([v[v > 0] for v in values.values()] or [np.zeros(0)])
+    lo, hi = 1e-2, 30.0
+    if positive.size:
+        lo = min(lo, float(np.quantile(positive, 0.001)))
+        hi = max(hi, float(np.quantile(positive, 0.999)))
+    edges = np.geomspace(lo, hi, n_bins + 1)
+    width = np.diff(np.log(edges))
+    for k, (mech, v) in enumerate(values.items()):
+        colour = f"C{k % 10}"
+        axes[0].plot(CALIBRATION_LEVELS, calibration_curve(v), "o-", ms=3, lw=1.2, color=colour,
+                     label=f"{mech} (n {v.size:,})")
+        counts, _ = np.histogram(v, bins=edges)
+        axes[1].stairs(counts / (v.size * width), edges, lw=1.2, color=colour, label=mech)
+    axes[0].plot([0, 1], [0, 1], color="0.3", ls="--", lw=0.8, label="honest")
+    axes[0].set_xlim(0, 1)
+    axes[0].set_ylim(0, 1.02)
+    axes[0].set_aspect("equal")
+    axes[0].set_xlabel("nominal level of the ellipse")
+    axes[0].set_ylabel("share of the truth inside it")
+    axes[0].set_title("coverage (above the diagonal: too wide, below: too narrow)", fontsize=9)
+    axes[0].legend(fontsize=7, loc="upper left")
+    x = np.geomspace(edges[0], edges[-1], 400)
+    axes[1].plot(x, 0.5 * x * np.exp(-0.5 * x), color="0.2", ls="--", lw=1.0, label="chi2(2), honest")
+    axes[1].set_xscale("log")
+    axes[1].set_xlim(edges[0], edges[-1])
+    axes[1].set_ylim(bottom=0)
+    axes[1].set_xlabel("NEES (log scale)")
+    axes[1].set_ylabel("density per unit ln NEES")
+    axes[1].set_title("NEES histogram (right of chi2(2): too narrow, left: too wide)", fontsize=9)
+    axes[1].legend(fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "Calibration of the reported covariances", fontsize=10)
+    return _save(plt, fig, png)
+
+
 def plot_pdr(dsrc: pd.DataFrame, png: Path, title: str = "") -> Path:
     """Measured PDR per distance bin with its 95 % Clopper-Pearson interval, against the
     configured PDR (the mean of the curve over the bin's attempts)."""
@@ -254,6 +326,7 @@ def run_figures(run_dir: Path, frame=None, net_path: Path | None = None) -> list
     ]
     if any(c.endswith("_nees") for c in table.columns):
         out.append(plot_consistency(table, run_dir / "consistency.png"))
+        out.append(plot_calibration(table, run_dir / "calibration.png"))
     if (run_dir / "agreement.csv").is_file():
         agreement = pd.read_csv(run_dir / "agreement.csv")
         if not agreement.empty:

@@ -7,7 +7,10 @@ import pandas as pd
 import pytest
 
 from icl_sumo.report.plots import (
+    CALIBRATION_LEVELS,
     _mechanisms,
+    calibration_curve,
+    plot_calibration,
     plot_error_cdf,
     plot_error_time,
     setting_column,
@@ -48,3 +51,24 @@ def test_a_mechanism_without_errors_is_left_out_of_the_cdf(tmp_path):
     table["icl_err_m"] = np.nan  # no estimate at all: no curve, no failure
     png = plot_error_cdf(table, tmp_path / "cdf.png", title="only raw")
     assert png.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_calibration_curve_is_the_diagonal_when_honest_and_above_it_when_too_wide():
+    rng = np.random.default_rng(7)
+    honest = rng.chisquare(2, 20_000)
+    assert calibration_curve(np.r_[honest, np.nan]) == pytest.approx(CALIBRATION_LEVELS, abs=0.01)
+    wide = calibration_curve(0.25 * honest)
+    assert (wide > CALIBRATION_LEVELS).all() and wide[-2] == pytest.approx(1.0, abs=0.002)  # the 95 % ellipse
+    assert (calibration_curve(4.0 * honest) < CALIBRATION_LEVELS).all()
+    assert np.isnan(calibration_curve(np.array([np.nan]))).all()
+
+
+def test_calibration_figure_is_written(tmp_path):
+    rng = np.random.default_rng(3)
+    table = _table()
+    table["icl_nees"] = rng.chisquare(2, len(table))
+    table.loc[:4, "icl_nees"] = np.nan  # epochs without a covariance
+    png = plot_calibration(table, tmp_path / "calibration.png")
+    assert png == tmp_path / "calibration.png" and png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 10_000
+    table["icl_nees"] = np.nan  # no covariance at all: the diagonal and the chi2(2) density only, no failure
+    assert plot_calibration(table, tmp_path / "empty.png").stat().st_size > 0
