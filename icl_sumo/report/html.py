@@ -38,6 +38,10 @@ RUN_FIGURES = {
     "error_scatter.png": "Error scatter (east vs north) of one vehicle per mechanism.",
     "consistency.png": "Consistency of the covariances over time: share of vehicles inside their 95 % ellipse and "
                        "the median NEES.",
+    "calibration.png": "Calibration of the covariances: left, the share of the truth inside each mechanism's "
+                       "ellipses against their nominal level (on the diagonal when honest, above when the ellipses "
+                       "are too wide, below when too narrow); right, its NEES histogram against the chi2(2) density "
+                       "(shifted right: too narrow, left: too wide).",
     "agreement.png": "Agreement of the filters' common-error estimates across vehicles (spread) and their error "
                      "against the truth.",
     "dsrc_pdr.png": "DSRC channel: measured packet delivery ratio by distance (95 % intervals) against the "
@@ -229,7 +233,9 @@ def _overall_html(summary: pd.DataFrame | None, present: bool = False) -> str:
     rows = rows.dropna(axis=1, how="all").set_index("mechanism")
     rows.insert(0, "vehicles", n_veh.reindex(rows.index).astype(int))
     return (_df_html(rows.reset_index()) + "<p class=\"note\">rmse_m, mean_m, p95_m: horizontal error over all "
-            "vehicles and epochs; reduction_pct against raw; coverage95: share inside the 95 % ellipse.</p>")
+            "vehicles and epochs; reduction_pct against raw; coverage50 .. coverage99: share of the truth inside "
+            "the 50 / 68 / 95 / 99 % ellipse (the level itself when the covariances are honest); nees_median: "
+            "1.39 when honest.</p>")
 
 
 def _channel_html(folder: Path, manifest: dict) -> str:

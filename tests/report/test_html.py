@@ -117,8 +117,9 @@ def test_run_report_embeds_figures_tables_settings_and_map(tiny_run, net_cache, 
     page = _check_page(out)
     assert not (tiny_run / "error_map.png").exists()  # the map is in the page only: the report writes no run file
     alts = [img["alt"] for img in page.images]
-    assert alts[0] == "error_map.png" and {"error_cdf.png", "dsrc_pdr.png"} <= set(alts)
+    assert alts[0] == "error_map.png" and {"error_cdf.png", "dsrc_pdr.png", "calibration.png"} <= set(alts)
     assert {"raw", "centralized", "complete", "crossroad4", "libsumo"} <= page.cells()
+    assert {"coverage50", "coverage68", "coverage95", "coverage99"} <= page.cells()  # the overall table's columns
     assert any("[network]" in p and 'name = "plymouth"' in p for p in page.pre)  # the resolved scenario
     assert "Run status: complete" in "".join(page.text)
 
