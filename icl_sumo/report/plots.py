@@ -244,7 +244,7 @@ def plot_calibration(table: pd.DataFrame, png: Path, n_bins: int = 48, title: st
     axes[0].set_xlabel("nominal level of the ellipse")
     axes[0].set_ylabel("share of the truth inside it")
     axes[0].set_title("coverage (above the diagonal: too wide, below: too narrow)", fontsize=9)
-    axes[0].legend(fontsize=7, loc="upper left")
+    axes[0].legend(fontsize=7, loc="best")
     x = np.geomspace(edges[0], edges[-1], 400)
     axes[1].plot(x, 0.5 * x * np.exp(-0.5 * x), color="0.2", ls="--", lw=1.0, label="chi2(2), honest")
     axes[1].set_xscale("log")
