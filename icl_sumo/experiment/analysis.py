@@ -19,8 +19,8 @@ import pandas as pd
 #: the host vehicle's (``host_`` + a summary statistic) and the run's: the channel's
 #: figures and what the run cost (wall seconds per simulated second, peak memory), so a
 #: study can weigh a setting's accuracy against its price.
-SUMMARY_STATISTICS = ("rmse_m", "mean_m", "p95_m", "reduction_pct", "coverage95", "nees_median", "spread_m",
-                      "common_rmse_m")
+SUMMARY_STATISTICS = ("rmse_m", "mean_m", "p95_m", "reduction_pct", "coverage50", "coverage68", "coverage95",
+                      "coverage99", "nees_median", "spread_m", "common_rmse_m")
 HOST_STATISTICS = tuple(f"host_{s}" for s in ("rmse_m", "mean_m", "p95_m", "reduction_pct"))
 CHANNEL_STATISTICS = ("loss_share", "host_within_er", "host_within_mr", "connected_mean")
 COST_STATISTICS = ("wall_per_sim_s", "peak_rss_mb")
