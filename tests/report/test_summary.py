@@ -82,7 +82,8 @@ def test_summary_rows_reduction_and_consistency_columns():
     assert s.loc[("ALL", "cen"), "n_nees"] == 3 and s.loc[("ALL", "cen"), "coverage95"] == pytest.approx(2 / 3, abs=1e-4)
     assert s.loc[("b", "cen"), "n_nees"] == 1
     assert s.loc[("ALL", "cen"), "coverage50"] == pytest.approx(1 / 3, abs=1e-4)  # NEES 1.0 <= 1.386
-    assert s.loc[("ALL", "cen"), "coverage99"] == pytest.approx(1.0) and s.loc[("a", "cen"), "coverage68"] == 0.5
+    assert s.loc[("ALL", "cen"), "coverage99"] == pytest.approx(1.0)
+    assert s.loc[("a", "cen"), "coverage68"] == 0.5  # 1.0 inside 2.28, 7.0 outside
     # the existing columns keep their order, the new coverages around coverage95
     assert list(s.reset_index().columns) == ["vehicle_id", "mechanism", "rmse_m", "mean_m", "p95_m", "n",
                                              "coverage50", "coverage68", "coverage95", "coverage99",
