@@ -92,6 +92,32 @@ class RoadConfig:
         0.0, lo=0.0, hi=50.0,
         doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",
     )
+    # The lateral model: where a car is across its matched lane. "uniform" (the paper's):
+    # anywhere in the lane, the likelihood the probability of being inside it (its sd
+    # 0.92 m across a 3.2 m lane), so a car on its centre line looks better placed than its
+    # posterior says. "gaussian": lane keeping, a car within lane_keeping_sigma_m of the
+    # centre line, the standard deviation of lateral position (SDLP) of normal driving,
+    # 0.18-0.25 m on motorways and about 0.3 m on urban roads (Verster & Roth 2011,
+    # "Standard operation procedures for conducting the on-the-road driving test and
+    # measurement of the SDLP", Int. J. Gen. Med. 4, 359-371; Godthelp 1984) -- and, with
+    # off_lane_weight, off the mapped lane by a Gaussian of off_lane_sigma_m: the heavy
+    # tail of a map that is not the street (chords for curves, lanes that moved), lane
+    # changes and parking cars, so that a car off the map does not drag its filter into a
+    # mode that fits the map. The tail is what the Safety Pilot recording (trip 1158355)
+    # shows against our map (tools/fit_road_tails.py).
+    lateral_model: str = param(
+        "gaussian", choices=("gaussian", "uniform"),
+        doc="where a car is across its lane: lane keeping with a heavy tail (gaussian), or anywhere in it (uniform, the paper's)",
+    )
+    lane_keeping_sigma_m: float = param(
+        0.3, lo=0.01, hi=5.0, doc="lateral_model = gaussian: 1-sigma of a car's lateral position about its lane's centre line (SDLP) [m]",
+    )
+    off_lane_weight: float = param(
+        0.3, lo=0.0, hi=0.99, doc="lateral_model = gaussian: the share of positions off the mapped lane (the heavy tail)",
+    )
+    off_lane_sigma_m: float = param(
+        4.0, lo=0.1, hi=100.0, doc="lateral_model = gaussian: 1-sigma of a position off the mapped lane [m]",
+    )
     use_heading: bool = param(
         True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"
     )
@@ -104,23 +130,32 @@ class RecoveryConfig:
     """Recovery from a wrong or lost mode (``[estimation.recovery]``): particles redrawn
     every update, and bursts for a filter that lost its way."""
 
-    # Recovery from a wrong or lost mode (sensor resetting with a mixture proposal,
-    # FastRbpfBank.inject): particle filters lose the modes of a multimodal posterior (a car
-    # standing still cannot tell its lane from the opposite one) through resampling; a few
-    # particles shifted in the position domain each update keep looking (in proportion to
-    # the members standing still), and a filter whose members stop fitting any lane gets a
-    # burst of broad ones.
+    # Recovery from a wrong or lost mode, as correct Monte Carlo moves (rbpf/recovery.py).
+    # Particle filters lose the modes of a multimodal posterior through resampling (a car
+    # standing still cannot tell its lane from the opposite one): a Metropolis-Hastings
+    # move, which leaves the posterior invariant, lets the particles of filters of standing
+    # cars cross between lane modes. A filter whose members stop fitting any lane gets a
+    # burst of broad particles from a jump model, importance-weighted by the jump's prior
+    # probability. (Before issue 24: 5 % of the particles redrawn every update with the
+    # filter's mean weight and no importance correction, which widened every posterior and
+    # put decentralized above raw on ring4.)
     fraction: float = param(
-        0.05, lo=0.0, hi=0.5,
-        doc="share of a filter's particles redrawn every update (times the share of its members standing still)",
+        1.0, lo=0.0, hi=1.0,
+        doc="share of the particles of a filter of standing cars (direction unknown) that take a "
+            "Metropolis-Hastings move every update (0: none)",
     )
-    sigma_m: float = param(3.0, lo=0.0, hi=100.0, doc="position-domain shift of the redrawn particles, 1-sigma [m]")
+    sigma_m: float = param(3.0, lo=0.0, hi=100.0, doc="position-domain step of the move's proposal, 1-sigma [m] (a lane width)")
     trigger: float = param(
         0.05, lo=1e-12, hi=1.0, doc="a filter whose likelihood per member stays below this is lost: a burst follows"
     )
     updates: int = param(2, lo=1, hi=10_000, doc="updates below the trigger before a burst")
     burst_fraction: float = param(0.25, lo=0.0, hi=1.0, doc="share of a lost filter's particles redrawn")
     burst_sigma_m: float = param(10.0, lo=0.0, hi=1000.0, doc="position-domain shift of a burst, 1-sigma [m]")
+    jump_probability: float = param(
+        1e-3, lo=1e-12, hi=0.5,
+        doc="the jump model of a burst: the prior probability that the common errors jump at an update (a "
+            "satellite anomaly); a burst's particles carry its importance weight",
+    )
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,10 @@ def road_settings(cfg) -> dict:
         max_dist_m=cfg.road.match_max_dist_m,
         min_sigma_m=cfg.road.min_cross_sigma_m,
         map_sigma_m=cfg.road.map_sigma_m,
+        lateral_model=cfg.road.lateral_model,
+        lane_keeping_sigma_m=cfg.road.lane_keeping_sigma_m,
+        off_lane_weight=cfg.road.off_lane_weight,
+        off_lane_sigma_m=cfg.road.off_lane_sigma_m,
         heading_min_speed_mps=cfg.road.heading_min_speed_mps,
         heading_tol_deg=cfg.road.heading_tol_deg,
         compiled=cfg.compute.compiled_kernels,
@@ -164,6 +168,39 @@ def truncated_moments(d_m, half_width_m, sigma_m) -> tuple[np.ndarray, np.ndarra
     return z, mean, np.clip(ratio, 1e-6, 1.0)
 
 
+def lane_keeping_moments(d_m, var_m2, width_m, map_sigma_m: float, keep_sigma_m: float, eps: float,
+                         off_sigma_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lane-keeping mixture (``lateral_model = "gaussian"``), elementwise: a position's
+    lateral offset ``y ~ N(d, var)`` from the mapped centre line, and the car's own offset
+    from it ``u``, ``N(0, keep^2 + map^2)`` with probability ``1 - eps`` (in its lane:
+    lane keeping plus the map's error) or ``N(0, off^2 + map^2)`` with probability ``eps``
+    (off the mapped lane: a wrong map, a chord for a curve, a lane change, a parking car).
+    Returns ``(lik, mean, ratio)``: ``w`` times the density of ``y - u`` at 0 (``w`` the lane
+    width: a car spread evenly over its lane has 1, as the paper's in-lane probability),
+    the mean of ``y`` given it and its variance over ``var`` (each component a Kalman step,
+    the mixture moment-matched, at most 1; 1 where nothing is left)."""
+    d = np.asarray(d_m, float)
+    var = np.asarray(var_m2, float)
+    s_in = var + map_sigma_m**2 + keep_sigma_m**2
+    s_off = var + map_sigma_m**2 + off_sigma_m**2
+
+    def pdf(s2):
+        e = 0.5 * d * d / s2
+        return np.where(e > 700.0, 0.0, np.exp(-np.minimum(e, 700.0)) / np.sqrt(2.0 * np.pi * s2))
+
+    a_in = (1.0 - eps) * pdf(s_in)
+    a_off = eps * pdf(s_off) if eps > 0.0 else np.zeros_like(a_in)
+    tot = a_in + a_off
+    ok = (tot > 0.0) & (var > 0.0)
+    r = np.where(ok, a_in / np.where(ok, tot, 1.0), 1.0)
+    k_in, k_off = var / s_in, var / s_off
+    m_in, m_off = d * (1.0 - k_in), d * (1.0 - k_off)
+    m = r * m_in + (1.0 - r) * m_off
+    v = r * (var * (1.0 - k_in) + m_in * m_in) + (1.0 - r) * (var * (1.0 - k_off) + m_off * m_off) - m * m
+    ratio = np.where(ok, np.clip(v / np.where(var > 0.0, var, 1.0), 1e-6, 1.0), 1.0)
+    return np.asarray(width_m, float) * tot, np.where(ok, m, d), ratio
+
+
 def road_measurement(
     lane_map,
     x_m: np.ndarray,
@@ -174,6 +211,10 @@ def road_measurement(
     max_dist_m: float | None = None,
     min_sigma_m: float = 0.1,
     map_sigma_m: float = 0.0,
+    lateral_model: str = "uniform",
+    lane_keeping_sigma_m: float = 0.3,
+    off_lane_weight: float = 0.0,
+    off_lane_sigma_m: float = 5.0,
     vel_mps: np.ndarray | None = None,
     heading_min_speed_mps: float = 2.0,
     heading_tol_deg: float = 90.0,
@@ -220,6 +261,13 @@ def road_measurement(
     s_u^4`` (the formulas above with ``s_u`` for ``s``: ``sigma_m`` and ``var_ratio`` are
     those of ``u``). 0: the map is exact.
 
+    ``lateral_model``: ``"uniform"`` (above: the paper's, a car anywhere in its lane) or
+    ``"gaussian"``, the lane-keeping mixture of :func:`lane_keeping_moments` (a car within
+    ``lane_keeping_sigma_m`` of its lane's centre line, or with ``off_lane_weight`` off the
+    mapped lane by ``off_lane_sigma_m``): its likelihood, mean and variance ratio replace
+    the truncated ones, ``sigma_m`` is the position's own ``s`` and ``gain_per_m = (m -
+    d) / s^2`` (the map's error is in the components, not in ``s``).
+
     ``order`` (with ``group``): the flat indices of the positions with each group's
     together, when the caller knows it (:meth:`LaneMap.grouped_candidates`): the positions
     then stay in the caller's order, with no sorted copy in or out.
@@ -244,9 +292,13 @@ def road_measurement(
                            "order (flat positions) or row_order (rows), with the rows' groups")
         if x.ndim < 1:
             raise IclError("road_measurement: row_order needs positions in rows [R, n]")
+    if lateral_model not in ("uniform", "gaussian"):
+        raise IclError(f"road_measurement: lateral_model {lateral_model!r}; fix: 'uniform' or 'gaussian'")
+    gauss = lateral_model == "gaussian"
+    lateral = (int(gauss), float(lane_keeping_sigma_m), float(off_lane_weight), float(off_lane_sigma_m))
     if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
-                                 min_sigma_m, map_sigma_m, order, row_order)
+                                 min_sigma_m, map_sigma_m, order, row_order, lateral)
     if row_order is not None:  # the numpy form plans per position: the rows' values for each position
         lead = x.shape[:-1] + (1,)
         group = np.broadcast_to(_per_row(group, x.shape).reshape(lead), x.shape)
@@ -262,13 +314,15 @@ def road_measurement(
     cov = np.asarray(cov_xy_m2, float)
     pn = np.einsum("...ij,...j->...i", cov, normal)  # P n
     s = cross_lane_sigma(cov, np.degrees(h), min_sigma_m)
-    if map_sigma_m > 0.0:
-        s = np.sqrt(s * s + map_sigma_m * map_sigma_m)
-    s2 = s * s
-    lateral = q.lateral_m
-    d = np.nan_to_num(lateral)
+    d = np.nan_to_num(q.lateral_m)
     width = np.nan_to_num(q.width_m, nan=1.0)
-    z, m, ratio = truncated_moments(d, 0.5 * width, s)
+    if gauss:
+        z, m, ratio = lane_keeping_moments(d, s * s, width, map_sigma_m, *lateral[1:])
+    else:
+        if map_sigma_m > 0.0:
+            s = np.sqrt(s * s + map_sigma_m * map_sigma_m)
+        z, m, ratio = truncated_moments(d, 0.5 * width, s)
+    s2 = s * s
     lik = np.where(lane >= 0, z, 0.0)
     use = lik > floor
     gain = np.where(use, (m - d) / s2, 0.0)
@@ -296,7 +350,8 @@ def _per_row(values, shape: tuple) -> np.ndarray:
 
 
 def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
-                      min_sigma_m: float, map_sigma_m: float = 0.0, order=None, row_order=None) -> RoadMeasurement:
+                      min_sigma_m: float, map_sigma_m: float = 0.0, order=None, row_order=None,
+                      lateral=(0, 0.3, 0.0, 5.0)) -> RoadMeasurement:
     """:func:`road_measurement` in compiled loops: the points of tight groups scored
     against their group's candidate lanes and measured in one pass
     (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
@@ -309,7 +364,7 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
     shift, normal = np.empty((n, 2)), np.empty((n, 2))
     lane = np.empty(n, dtype=np.int64)
     outs = (log_lik, shift, normal, ratio, sigma, gain, lane)
-    settings = (float(floor), float(min_sigma_m), float(map_sigma_m))
+    settings = (float(floor), float(min_sigma_m), float(map_sigma_m)) + tuple(lateral)  # (:func:`.road_kernel.road_terms`)
     if group is None or not hasattr(lane_map, "grouped_candidates"):
         q = _query(lane_map, x, y, group, heading, heading_tol_deg, max_dist_m)
         flat = [np.ascontiguousarray(np.asarray(a, float).reshape(n)) for a in (q.lateral_m, q.heading_deg, q.width_m)]

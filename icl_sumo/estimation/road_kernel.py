@@ -51,16 +51,59 @@ def _gauss(a):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2, map2):
+def _normal_pdf(d, var):
+    """The density of ``N(0, var)`` at ``d``; 0 where it underflows."""
+    e = 0.5 * d * d / var
+    return 0.0 if e > 700.0 else math.exp(-e) / math.sqrt(2.0 * math.pi * var)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mixture_terms(d, var, w, map2, keep2, eps, off2):
+    """The lane-keeping mixture for one position (:func:`.mapmatch.lane_keeping_moments`,
+    the reference): its lateral offset ``y ~ N(d, var)`` and the car ``u`` from the mapped
+    centre line, ``u ~ N(0, keep2 + map2)`` with weight ``1 - eps`` (in its lane) or ``N(0,
+    off2 + map2)`` with weight ``eps`` (off it). Returns ``(lik, m, ratio)``: the density of
+    ``y - u = 0`` times the lane width ``w`` (1 for a car spread evenly over its lane), the
+    mean of ``y`` given it, its variance over ``var`` (each component a Kalman step, the
+    mixture moment-matched; at most 1)."""
+    s_in = var + map2 + keep2
+    s_off = var + map2 + off2
+    a_in = (1.0 - eps) * _normal_pdf(d, s_in)
+    a_off = eps * _normal_pdf(d, s_off) if eps > 0.0 else 0.0
+    tot = a_in + a_off
+    if not (tot > 0.0) or not (var > 0.0):
+        return w * tot, d, 1.0
+    r = a_in / tot
+    k_in = var / s_in
+    k_off = var / s_off
+    m_in = d * (1.0 - k_in)
+    m_off = d * (1.0 - k_off)
+    m = r * m_in + (1.0 - r) * m_off
+    v = r * (var * (1.0 - k_in) + m_in * m_in) + (1.0 - r) * (var * (1.0 - k_off) + m_off * m_off) - m * m
+    return w * tot, m, min(max(v / var, 1e-6), 1.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2, map2, gauss=0, keep2=0.0, eps=0.0, off2=0.0):
     """The measurement of one position: lane ``ln`` (-1: none), lateral offset ``d`` (0 if
     none), lane normal ``(nx, ny)``, lane width ``w``, covariance ``[[cxx, cxy], [cyx,
-    cyy]]``, the map's lateral error variance ``map2``. Returns ``(log_lik, shift_x,
-    shift_y, var_ratio, sigma, gain)``. Scalars in and out: a call with arrays would count
-    references per position."""
+    cyy]]``, the map's lateral error variance ``map2``; ``gauss``: 1 the lane-keeping
+    mixture (:func:`_mixture_terms`, with ``keep2, eps, off2``), 0 the paper's in-lane
+    probability (uniform over the lane). Returns ``(log_lik, shift_x, shift_y, var_ratio,
+    sigma, gain)``. Scalars in and out: a call with arrays would count references per
+    position."""
     c = -nx
     s_ = ny
     var = cxx * c * c - 2.0 * cxy * s_ * c + cyy * s_ * s_
     var = min2 if var <= min2 else var  # a NaN variance stays NaN, as np.maximum keeps it
+    if gauss:
+        lik, m, rt = _mixture_terms(d, var, w, map2, keep2, eps, off2)
+        s = math.sqrt(var)
+        lik = lik if ln >= 0 else 0.0
+        if lik > floor:
+            g = (m - d) / var
+            return math.log(lik), (cxx * nx + cxy * ny) * g, (cyx * nx + cyy * ny) * g, rt, s, g
+        return math.log(floor if lik <= floor else lik), 0.0, 0.0, 1.0, s, 0.0
     if map2 > 0.0:
         var = var + map2
     s = math.sqrt(var)
@@ -101,15 +144,18 @@ def _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma, map_sigma,
-               log_lik, shift, normal, ratio, sigma, gain, lane_out):
+def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma, map_sigma, gauss, keep_sigma,
+               eps, off_sigma, log_lik, shift, normal, ratio, sigma, gain, lane_out):
     """The measurement from a lane query's fields, per position ``i`` (arrays ``[n]``):
     lane index (-1: none), signed lateral offset (NaN: none), lane heading [deg] (NaN:
     none), lane width (NaN: none). Output row ``dest[i]``, covariance ``cov[dest[i] //
     inner]`` (``cov[R, 2, 2]``). Outputs as :class:`.mapmatch.RoadMeasurement` defines
-    them (``lane_out``: the lane)."""
+    them (``lane_out``: the lane). ``gauss, keep_sigma, eps, off_sigma``: the lateral
+    model (:func:`_terms`)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
+    keep2 = keep_sigma * keep_sigma
+    off2 = off_sigma * off_sigma
     for i in range(lane.size):
         hd = heading[i]
         h = (0.0 if math.isnan(hd) else hd) * _DEG
@@ -120,14 +166,14 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         nx = -math.cos(h)
         ny = math.sin(h)
         t = _terms(lane[i], 0.0 if math.isnan(dd) else dd, nx, ny, 1.0 if math.isnan(w) else w,
-                   cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2)
+                   cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2, gauss, keep2, eps, off2)
         _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
-                   seg_width, lim, cov, cov_inner, floor, min_sigma, map_sigma, log_lik, shift, normal, ratio, sigma,
-                   gain, lane_out, threads):
+                   seg_width, lim, cov, cov_inner, floor, min_sigma, map_sigma, gauss, keep_sigma, eps, off_sigma,
+                   log_lik, shift, normal, ratio, sigma, gain, lane_out, threads):
     """The lane query and the measurement in one pass: for each group ``j`` its points, the
     finite ones of the rows ``rows[g0[j]:g1[j]]`` (row ``i``: the flat points ``i * inner ..
     i * inner + inner - 1`` of ``qx, qy`` and of the outputs; ``inner = 1``: ``rows`` are
@@ -142,6 +188,8 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
     group)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
+    keep2 = keep_sigma * keep_sigma
+    off2 = off_sigma * off_sigma
     per, nt = interleaved_span(g0.size, threads)
     for jj in prange(per * nt):  # the groups interleaved over the threads (their sizes differ)
         j = interleaved(jj, per, nt)
@@ -177,7 +225,8 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
                 nx = -1.0
                 ny = 0.0
                 w = 1.0
-            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2)
+            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2,
+                       gauss, keep2, eps, off2)
             _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 

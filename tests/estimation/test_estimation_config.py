@@ -39,8 +39,8 @@ def test_defaults():
 @pytest.mark.parametrize("section, match", [
     ({"estimation": {"road": {"likelihood_floor": 0.0}}},
      r"estimation.road.likelihood_floor = 0.0 is out of range: expected a number in \[1e-300, 1.0\]"),
-    ({"estimation": {"recovery": {"fraction": 0.6}}},
-     r"estimation.recovery.fraction = 0.6 is out of range: expected a number in \[0.0, 0.5\]"),
+    ({"estimation": {"recovery": {"fraction": 1.5}}},
+     r"estimation.recovery.fraction = 1.5 is out of range: expected a number in \[0.0, 1.0\]"),
     ({"estimation": {"compute": {"update_block_points": 10}}},
      r"estimation.compute.update_block_points = 10 is out of range: expected an integer in \[1024, "),
     ({"estimation": {"road": {"bogus": 1}}}, r"unknown key 'estimation.road.bogus'; keys allowed in "

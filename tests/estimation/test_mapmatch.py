@@ -24,8 +24,12 @@ def _clouds(lm, seed, n_veh=80, n_pts=60):
     return xy, cov, rng
 
 
-@pytest.mark.parametrize("per_particle, map_sigma_m", [(False, 0.0), (True, 0.0), (False, 1.2)])
-def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_particle, map_sigma_m):
+@pytest.mark.parametrize("per_particle, map_sigma_m, lateral", [
+    (False, 0.0, {}), (True, 0.0, {}), (False, 1.2, {}),
+    (False, 0.0, dict(lateral_model="gaussian", off_lane_weight=0.3, off_lane_sigma_m=4.0)),
+    (True, 0.5, dict(lateral_model="gaussian", lane_keeping_sigma_m=0.25, off_lane_weight=0.1, off_lane_sigma_m=6.0)),
+])
+def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_particle, map_sigma_m, lateral):
     lm = LaneMap.from_net(annarbor_net)
     xy, cov, rng = _clouds(lm, seed=2)
     v, p = xy.shape[:2]
@@ -35,7 +39,7 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
         cov_b = cov[:, None]
     vel = rng.normal(0, 6, (v, 1, 2))
     kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, vel_mps=vel, group=np.arange(v)[:, None],
-              map_sigma_m=map_sigma_m)
+              map_sigma_m=map_sigma_m, **lateral)
     a = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **kw)
     b = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **kw)
     np.testing.assert_array_equal(b.lane, a.lane)
@@ -44,7 +48,7 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
         assert x.shape == y.shape, field
         np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=field)
     # without groups (the plain query) the same
-    flat = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, map_sigma_m=map_sigma_m)
+    flat = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.3, map_sigma_m=map_sigma_m, **lateral)
     c = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=False, **flat)
     d = road_measurement(lm, xy[..., 0], xy[..., 1], cov_b, compiled=True, **flat)
     np.testing.assert_array_equal(d.lane, c.lane)

@@ -74,6 +74,47 @@ def test_no_lane_or_a_likelihood_below_the_floor_gives_the_floor_and_no_shift():
         assert sigma == 1.0
 
 
+@pytest.mark.parametrize("d, var, eps", [(0.0, 0.5, 0.3), (1.5, 0.5, 0.3), (-4.0, 2.0, 0.3), (6.0, 0.2, 0.1),
+                                         (0.8, 1.0, 0.0)])
+def test_the_lane_keeping_mixture_is_the_bayes_posterior_of_the_lateral_position(d, var, eps):
+    """The lateral model "gaussian": a position's lateral offset ``y ~ N(d, var)``, the car
+    ``u`` from the mapped centre line ``N(0, keep^2 + map^2)`` with weight ``1 - eps`` or
+    ``N(0, off^2 + map^2)`` with weight ``eps``, the measurement ``y = u``. The likelihood
+    (times the lane width), the posterior mean of ``y`` and its variance ratio are those of
+    the posterior on a fine grid; the shift is the covariance times the normal times the
+    gain, and the map's error is not in the reported sigma (the position's own)."""
+    keep, off, mp, w = 0.3, 4.0, 0.2, 3.2
+    nx, ny = -1.0, 0.0  # heading 0: the normal along -x, the variance cxx
+    got = _terms(3, d, nx, ny, w, var, 0.0, 0.0, 0.5, 1e-12, 0.0, mp**2, 1, keep**2, eps, off**2)
+    y = np.linspace(d - 12 * np.sqrt(var), d + 12 * np.sqrt(var), 400_001)
+    prior = stats.norm.pdf(y, d, np.sqrt(var))
+    pu = (1 - eps) * stats.norm.pdf(y, 0, np.hypot(keep, mp)) + eps * stats.norm.pdf(y, 0, np.hypot(off, mp))
+    post = prior * pu
+    dy = y[1] - y[0]
+    z = post.sum() * dy
+    mean = (y * post).sum() * dy / z
+    v = ((y - mean) ** 2 * post).sum() * dy / z
+    log_lik, sx, sy, ratio, sigma, gain = got
+    assert log_lik == pytest.approx(math.log(w * z), rel=1e-6, abs=1e-9)
+    assert gain == pytest.approx((mean - d) / var, rel=1e-6, abs=1e-9)
+    assert ratio == pytest.approx(min(v / var, 1.0), rel=1e-5)
+    assert sigma == pytest.approx(math.sqrt(var))
+    np.testing.assert_allclose([sx, sy], [var * nx * gain, 0.0], atol=1e-12)
+
+
+def test_the_heavy_tail_keeps_a_car_off_its_lane_from_looking_impossible():
+    """A position 5 m off its lane's centre with 0.5 m across-lane sd: with lane keeping
+    alone the likelihood is below any floor and nothing is conditioned; with the off-lane
+    tail it is the tail's density and the position barely moves (the car is believed to be
+    off the mapped lane, not moved 5 m onto it)."""
+    args = (3, 5.0, -1.0, 0.0, 3.2, 0.25, 0.0, 0.0, 0.25, 1e-3, 0.0, 0.0, 1, 0.09)
+    hard = _terms(*args, 0.0, 16.0)
+    tail = _terms(*args, 0.3, 16.0)
+    assert hard[0] == pytest.approx(math.log(1e-3)) and hard[3] == 1.0
+    assert tail[0] == pytest.approx(math.log(3.2 * 0.3 * stats.norm.pdf(5.0, 0, math.sqrt(16.25))), rel=1e-9)
+    assert abs(tail[5] * 0.25) < 0.1  # the shift: under 0.1 m of 5 m
+
+
 def test_road_terms_fills_output_rows_from_headings_and_shared_covariances():
     """Headings in degrees give the normal (-cos h, sin h); NaN fields (no lane) give the
     floor; position i is written to row dest[i] with covariance cov[dest[i] // inner]."""
@@ -88,7 +129,7 @@ def test_road_terms_fills_output_rows_from_headings_and_shared_covariances():
     shift, normal = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
     lane_out = np.full(n, -9, np.int64)
     floor = 1e-6
-    road_terms(lane, lateral, heading, width, dest, cov, 2, floor, 0.0, 0.0,
+    road_terms(lane, lateral, heading, width, dest, cov, 2, floor, 0.0, 0.0, 0, 0.3, 0.0, 5.0,
                log_lik, shift, normal, ratio, sigma, gain, lane_out)
     np.testing.assert_array_equal(lane_out, lane[np.argsort(dest)])
     for i in range(n):

@@ -230,6 +230,7 @@ class FastRbpfBank:
         mean, cov = self.estimate()
         resampled = self.resample_if_needed()
         if pf.size and Recovery.wanted(cfg):
+            self.recovery.move(self.state, self.pairs, self.lane_map, pf, pv, fix, self.ambiguous, self.rng)
             self.inject(pf, pv, fix)
         err, pcov = self.last_pairs if self.last_pairs is not None else (None, None)
         if order is not None:  # back to the caller's order of the pairs

@@ -1,7 +1,7 @@
-"""Recovery from a wrong or lost mode (sensor resetting, Lenser & Veloso 2000, with a
-mixture proposal): :class:`Recovery` redraws some of a filter's particles around its own
-particles after an update, steadily where members' directions are ambiguous and in a
-burst when the filter's fit has collapsed.
+"""Recovery from a wrong or lost mode, as correct Monte Carlo moves: :class:`Recovery`
+moves the particles of filters of standing cars by Metropolis-Hastings (the posterior
+invariant; resample-move, Gilks & Berzuini 2001), and redraws a burst of particles from a
+jump model, importance-weighted, when a filter's fit has collapsed.
 """
 
 from __future__ import annotations
@@ -12,17 +12,31 @@ from scipy.special import logsumexp
 from .inputs import FixInput
 from .pairs import PairStore
 from .resampling import normalise_log_weights, systematic_draws
-from .road import heading_unknown
+from .road import measure_road, pair_shift
 from .state import BankState
 
 
 class Recovery:
     """The recovery stage of a bank: per filter the count of consecutive updates with a
-    collapsed fit (``low_fit[F]``), and the bursts so far (``bursts``)."""
+    collapsed fit (``low_fit[F]``), the bursts so far (``bursts``), and the moves proposed
+    and accepted (``moves``, ``accepted``).
+
+    Two correct Monte Carlo moves (issue 24; the former steady redraws entered with the
+    filter's mean weight and no importance correction, which widened every posterior):
+
+    * :meth:`move`, a Metropolis-Hastings move that leaves the posterior invariant, for
+      the filters whose members all stand still with their direction unknown (where the
+      lane-level modes are, and where the posterior is known in closed form);
+    * :meth:`inject`, a burst for a filter whose fit collapsed, drawn from a jump model
+      and weighted by it (a defensive mixture: the new particles carry the importance
+      weight of the jump's prior probability).
+    """
 
     def __init__(self, config) -> None:
         self.config = config
         self.bursts = 0  # recovery bursts so far (filters whose fit collapsed)
+        self.moves = 0  # Metropolis-Hastings proposals so far
+        self.accepted = 0  # of which accepted
         self.low_fit = np.zeros(0, dtype=int)  # [F] consecutive updates with a collapsed fit
 
     @staticmethod
@@ -30,49 +44,98 @@ class Recovery:
         """Whether the configuration asks for recovery at all."""
         return config.recovery.fraction > 0 or config.recovery.burst_fraction > 0
 
-    def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
-               ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Redraw particles of the filters of pairs ``(pair_filter[K], pair_vehicle[K])``.
+    def move(self, state: BankState, store: PairStore, lane_map, pair_filter, pair_vehicle, fix: FixInput,
+             ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A Metropolis-Hastings move of the particles of the filters whose members (this
+        update's pairs ``(pair_filter[K], pair_vehicle[K])``, in the update's order: the
+        store's first ``K`` rows) all stand still with their direction unknown
+        (``ambiguous[K]``). Returns the rows moved.
 
-        In every filter with members, ``recovery_fraction`` times the share of its members
-        whose direction of travel is unknown (``ambiguous[K]``, the last update's: standing
-        since they appeared, on a road of two directions, matched to the lanes of both; of
-        another length: worked out from ``fix``) of its particles, those with the lowest
-        weights, are replaced by draws around its own particles, shifted in the position
-        domain: ``C' = C_a + G+ d``, ``a`` drawn by weight, ``d ~ N(0, recovery_sigma_m^2
-        I_2)``, ``G+`` the minimum-norm inverse of the members' mean bias-to-position map
-        (so every member moves by about ``d``: the shifts that a lane-level ambiguity is
-        made of). When a filter's ``fit[F]`` (:func:`.road.road_fit`) has stayed below
-        ``log(recovery_trigger)`` per member for ``recovery_updates`` updates (its members'
-        positions no longer fit any lane), a burst replaces ``recovery_burst_fraction`` of
-        its particles with shifts of ``recovery_burst_sigma_m`` instead. The new particles
-        take their ancestor's member states (in ``store``) and the filter's mean weight.
-        Returns the mask of filters that burst.
+        Why these and how: a member standing still enters every update in ratio form, so
+        the weights telescope to its road likelihood now, and the filter's posterior of the
+        common errors is ``pi(C) ~ N(C; 0, diag(prior_sigma^2)) prod_i L_i(C)`` (the
+        Gauss-Markov marginal of the budget times the members' likelihoods now, their
+        stored unconditioned states); such a filter has the lane-level modes that
+        resampling loses (a car that never moved cannot tell its lane from the opposite
+        one). ``recovery.fraction`` of each filter's particles propose ``C' = C + G+ d``,
+        ``d ~ N(0, recovery.sigma_m^2 I_2)`` (``G+`` the minimum-norm inverse of the
+        members' mean bias-to-position map: every member moves by about ``d``, a
+        symmetric proposal), accepted with probability ``min(1, pi(C') / pi(C))``. The move
+        leaves ``pi`` invariant: it cannot widen a posterior that was right, and it lets
+        the particles cross between lane modes. An accepted particle's stored likelihoods
+        (``log_z``, the next ratio's denominators) become those at ``C'``. A member that
+        missed this update is left out of ``pi`` (its factor is held at its last value).
         """
         cfg = self.config
         pf = np.asarray(pair_filter, int)
         pv = np.asarray(pair_vehicle, int)
+        k, f, p, s = pf.size, state.n_filters, state.n_particles, len(state.prn)
+        st = store.states
+        if cfg.recovery.fraction <= 0 or k == 0 or s == 0 or st is None or len(st.standing) < k or len(ambiguous) != k:
+            return np.zeros(0, int)
+        ok_pair = np.asarray(st.standing[:k], bool) & np.asarray(ambiguous, bool)
+        n_pf = np.bincount(pf, minlength=f)
+        whole = (n_pf > 0) & (np.bincount(pf, weights=ok_pair, minlength=f) == n_pf)
+        sel = np.flatnonzero(whole[pf])  # the pairs of those filters, grouped by filter
+        if sel.size == 0:
+            return np.zeros(0, int)
+        pf_s, pv_s = pf[sel], pv[sel]
+        starts = np.flatnonzero(np.r_[True, pf_s[1:] != pf_s[:-1]])
+        rows = pf_s[starts]  # [R] in the update's order
+        local = np.repeat(np.arange(rows.size), np.diff(np.r_[starts, sel.size]))
+        ginv = _mean_map_inverse(fix, pf, pv, f, s, rows)  # [R, S, 2]
+        # the draws by filter row (ascending), whatever the update's order of the filters
+        by_row = np.argsort(np.argsort(rows, kind="stable"), kind="stable")
+        d = (rng.standard_normal((rows.size, p, 2)) * cfg.recovery.sigma_m)[by_row]
+        u = rng.random((rows.size, p))[by_row]
+        u_acc = rng.random((rows.size, p))[by_row]
+        cur = state.bias_m[rows]  # [R, P, S]
+        prop = cur + np.einsum("rpi,rsi->rps", d, ginv)
+        sig2 = np.square(np.broadcast_to(state.prior_sigma_m, (s,)))
+        log_prior = -0.5 * ((prop * prop - cur * cur) / sig2).sum(axis=-1)  # [R, P]
+        gc = pair_shift(prop, local, pv_s, fix)  # [K_s, P, 2]
+        meas = measure_road(cfg, lane_map, pv_s, fix, gc, np.asarray(st.mu[sel], float), st.cov[sel])
+        old = np.asarray(st.log_z[sel], float)
+        log_ratio = log_prior + np.add.reduceat(meas.log_lik - old, starts, axis=0)
+        take = (u < cfg.recovery.fraction) if cfg.recovery.fraction < 1.0 else np.ones((rows.size, p), bool)
+        acc = take & (np.log(u_acc) < log_ratio)
+        state.bias_m[rows] = np.where(acc[..., None], prop, cur)
+        st.log_z[sel] = np.where(acc[local], meas.log_lik, old).astype(st.log_z.dtype)
+        self.moves += int(take.sum())
+        self.accepted += int(acc.sum())
+        return rows
+
+    def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
+               ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A burst for the filters of pairs ``(pair_filter[K], pair_vehicle[K])`` whose fit
+        collapsed. Returns the mask of filters that burst.
+
+        When a filter's ``fit[F]`` (:func:`.road.road_fit`) has stayed below
+        ``log(recovery.trigger)`` per member for ``recovery.updates`` updates (its members'
+        positions no longer fit any lane: a satellite anomaly, a mode lost for good),
+        ``recovery.burst_fraction`` (``b``) of its particles, those with the lowest weights,
+        are replaced by draws from a jump model: ``C' = C_a + G+ d``, ``a`` drawn by weight,
+        ``d ~ N(0, recovery.burst_sigma_m^2 I_2)``, ``G+`` the minimum-norm inverse of the
+        members' mean bias-to-position map. The model: at an update the common errors jump
+        so with probability ``lambda = recovery.jump_probability``; the particles are then
+        a draw from the mixture proposal ``(1 - b) T + b J`` of the predictive ``(1 -
+        lambda) T + lambda J`` (``T`` the Gauss-Markov step, ``J`` the jump), and each new
+        particle carries the importance weight ``lambda (1 - b) / ((1 - lambda) b)``
+        relative to a kept one (a defensive mixture, Hesterberg 1995): the road decides
+        whether the jump happened. The new particles take their ancestor's member states
+        (in ``store``). ``ambiguous`` is not used (the signature of the former redraws).
+        """
+        cfg = self.config
+        pf = np.asarray(pair_filter, int)
         f, p, s = state.n_filters, state.n_particles, len(state.prn)
         rows = np.unique(pf)
         burst = self._bursting(f, rows, fit)
-        # the lane-level ambiguity the steady redraws guard against is that of members whose
-        # direction is unknown (standing since they appeared, or heading not used) on a road
-        # of two directions: a member of known direction is matched to the lanes of its own
-        # direction only, which rules the opposite-lane modes out (the last update's pairs,
-        # when they are the ones given)
-        if len(ambiguous) == pf.size:
-            unknown = ambiguous.astype(float)
-        else:
-            unknown = heading_unknown(cfg, pv, fix).astype(float)
-        share = np.zeros(f)
-        share[rows] = (np.bincount(pf, weights=unknown, minlength=f) / np.maximum(np.bincount(pf, minlength=f), 1))[rows]
-        frac = np.where(burst, cfg.recovery.burst_fraction, cfg.recovery.fraction * share)
-        sigma = np.where(burst, cfg.recovery.burst_sigma_m, cfg.recovery.sigma_m)
         m = np.zeros(f, dtype=int)
-        m[rows] = np.round(frac[rows] * p).astype(int)
+        m[burst] = int(round(cfg.recovery.burst_fraction * p))
         todo = np.flatnonzero(m > 0)
         if todo.size == 0 or s == 0:
             return burst
+        pv = np.asarray(pair_vehicle, int)
         ginv = _mean_map_inverse(fix, pf, pv, f, s, todo)  # [T, S, 2]
         # draws: one uniform per filter (ancestors), then the shifts [sum m, 2]
         u = rng.random(todo.size)
@@ -85,10 +148,13 @@ class Recovery:
         lw = state.log_w[todo]
         slots = np.argsort(lw, axis=1, kind="stable")[t_of, k_of]  # the lowest weights
         anc = systematic_draws(lw, n_t, u)  # [sum m]
-        shift = np.einsum("ki,ksi->ks", d * sigma[todo][t_of, None], ginv[t_of])  # [sum m, S]
+        shift = np.einsum("ki,ksi->ks", d * cfg.recovery.burst_sigma_m, ginv[t_of])  # [sum m, S]
         rows_of = todo[t_of]
         state.bias_m[rows_of, slots] = state.bias_m[rows_of, anc] + shift
-        state.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(p))[t_of]  # the filter's mean weight
+        b = n_t / p  # [T] the share redrawn
+        lam = cfg.recovery.jump_probability
+        log_iw = np.log(lam) + np.log1p(-b) - np.log1p(-lam) - np.log(b)  # the jump's importance weight
+        state.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(p) + log_iw)[t_of]
         # the new particles take their ancestors' member states: [T, max m] slots and
         # ancestors per filter, padded with the filter's last pair (a repeated assignment
         # of the same value)
