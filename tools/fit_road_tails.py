@@ -389,10 +389,10 @@ def figure(off: Offsets, fits: list[Fit], path: Path) -> None:
         ax.plot(g, np.exp(mixture_log_pdf(g, w, fit.eps, fit.sigma_off_m, fit.s_m)), f"C{3 + k}",
                 label=f"fit: eps={fit.eps:.2f}, sigma_off={fit.sigma_off_m:.1f} m, s={fit.s_m:.2g} m, w={w:g} m")
     ax.set_yscale("log")
-    ax.set_ylim(1e-4, None)
+    ax.set_ylim(1e-4, 3.0)  # room for the legend above the histogram
     ax.set_xlabel("lateral offset u from the matched lane's centre line [m] (+ left)")
     ax.set_ylabel("density [1/m]")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", framealpha=0.9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -409,7 +409,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--s-grid", default="0,0.3,0.5,1", help="noises to fit at (m, comma-separated)")
     ap.add_argument("--boot", type=int, default=500, help="bootstrap resamples")
     ap.add_argument("--block-s", type=float, default=10.0, help="bootstrap block length (s)")
-    ap.add_argument("--parts", default="63,115,135,185,210", help="trip-time edges of the parts (s; '' for none)")
+    ap.add_argument("--parts", default="63,115,135,185,210",
+                    help="trip-time edges of the parts (s; '' for none); the default's parts of trip 1158355: the "
+                         "straight run south, the bend near y = 8,100 m, the straight run SSW, the final right turn")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--png", type=Path, default=None, help="write the histogram with the fitted density here")
     ap.add_argument("--csv", type=Path, default=None, help="write the per-epoch offsets here")
