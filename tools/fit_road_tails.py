@@ -58,13 +58,18 @@ QUANTILES = (0.25, 0.5, 0.75, 0.9, 0.95, 0.99)
 # ------------------------------------------------------------------------ the model
 
 
-def mixture_log_pdf(u_m, width_m, eps: float, sigma_off_m: float, s_m: float = 0.0) -> np.ndarray:
+def mixture_log_pdf(u_m, width_m, eps: float, sigma_off_m: float, s_m: float = 0.0,
+                    keep_sigma_m: float | None = None) -> np.ndarray:
     """log p(u) of the model (module docstring) at offsets ``u_m`` [N] with lane widths
-    ``width_m`` (broadcast to [N]); ``s_m`` the recording's noise (0: none). Returns [N]."""
+    ``width_m`` (broadcast to [N]); ``s_m`` the recording's noise (0: none). Returns [N].
+    ``keep_sigma_m``: the in-lane part is the filter's lane keeping instead
+    (``estimation.road.lateral_model = "gaussian"``), ``N(0, keep^2 + s^2)``, not uniform."""
     u = np.asarray(u_m, float)
     w = np.broadcast_to(np.asarray(width_m, float), u.shape)
     half = 0.5 * w
-    if s_m > _S_MIN_M:
+    if keep_sigma_m is not None:
+        log_in = stats.norm.logpdf(u, scale=np.hypot(keep_sigma_m, s_m))
+    elif s_m > _S_MIN_M:
         # (1/w) [Phi((h - u)/s) - Phi((-h - u)/s)], in logs for the far tail (log_ndtr);
         # symmetric in u, taken at |u| (both arguments then fall in the far tail together,
         # never both near 1, where the difference would cancel)
@@ -137,14 +142,16 @@ class Fit:
 
 
 def fit_mixture(u_m, width_m, *, s_m: float | None = 0.0, x0: tuple[float, float] | None = None,
-                fit_width: bool = False) -> Fit:
+                fit_width: bool = False, keep_sigma_m: float | None = None) -> Fit:
     """Maximum-likelihood ``(eps, sigma_off)`` of the model for offsets ``u_m`` [N] and
     widths ``width_m`` (broadcast to [N]) with the recording's noise ``s_m`` (None: fitted
     as a further parameter in :data:`S_BOUNDS_M`); ``fit_width``: one lane width for all
     epochs fitted as well (in :data:`WIDTH_BOUNDS_M`; the "effective" width of the in-lane
     part), instead of the epochs' own. L-BFGS-B within :data:`EPS_BOUNDS` and
     :data:`SIGMA_BOUNDS_M`, started from ``x0`` (default: the share outside the lane and
-    the RMS of the offsets outside it) and from two other starts (the best kept)."""
+    the RMS of the offsets outside it) and from two other starts (the best kept).
+    ``keep_sigma_m``: the filter's lane-keeping core instead of the uniform
+    (:func:`mixture_log_pdf`)."""
     u = np.asarray(u_m, float)
     w = np.broadcast_to(np.asarray(width_m, float), u.shape)
     ok = np.isfinite(u) & np.isfinite(w)
@@ -163,7 +170,7 @@ def fit_mixture(u_m, width_m, *, s_m: float | None = 0.0, x0: tuple[float, float
     def nll(p):
         s = p[2] if free_s else float(s_m)
         ww = p[i_w] if fit_width else w
-        return -float(np.sum(mixture_log_pdf(u, ww, p[0], p[1], s)))
+        return -float(np.sum(mixture_log_pdf(u, ww, p[0], p[1], s, keep_sigma_m)))
 
     bounds = [EPS_BOUNDS, SIGMA_BOUNDS_M] + ([S_BOUNDS_M] if free_s else []) + ([WIDTH_BOUNDS_M] if fit_width else [])
     best = None
@@ -330,6 +337,20 @@ def summary(off: Offsets, *, s_m: float, s_grid: list[float], n_boot: int, block
     lines += [row(ff, f"{ff.s_m:.2f} (fitted)"), row(fw, f"{s_m:g}"), "",
               "The last two rows are diagnostics, not the model: how much smoothing (s) or how wide a lane (w) "
               "the recording's core asks for.", ""]
+    from icl_sumo.estimation.config import RoadConfig
+
+    keep = RoadConfig().lane_keeping_sigma_m
+    lines += [f"### The filter's model: lane keeping ({keep:g} m, estimation.road.lateral_model = gaussian) with "
+              "an off-lane Gaussian", "", "| s m | eps | sigma_off m | log-lik |", "|---|---|---|---|"]
+    for s in sorted(set(s_grid) | {s_m}):
+        f = fit_mixture(u, w, s_m=s, keep_sigma_m=keep)
+        lines.append(f"| {s:g} | {f.eps:.3f} | {f.sigma_off_m:.2f} | {f.log_lik:.1f} |")
+    fk = fit_mixture(u, w, s_m=None, keep_sigma_m=keep)
+    lines += [f"| {fk.s_m:.2f} (fitted) | **{fk.eps:.3f}** | **{fk.sigma_off_m:.2f}** | {fk.log_lik:.1f} |", "",
+              "With s fitted, s is the recording's own position error (a consumer receiver's, metres) and the "
+              "stretch-long offsets of a chord map on straights; eps and sigma_off are the tail beyond it "
+              "(the bends and the turn where the map's chords leave the street): the defaults of "
+              "estimation.road.off_lane_weight and off_lane_sigma_m.", ""]
     main = fits[s_m]
     n_blocks = len(np.unique(np.floor((t - t.min()) / block_s)))
     lines += [f"### Uncertainty: block bootstrap ({n_boot} resamples of {n_blocks} blocks of {block_s:g} s, seed {seed})",

@@ -113,10 +113,10 @@ class RoadConfig:
         0.3, lo=0.01, hi=5.0, doc="lateral_model = gaussian: 1-sigma of a car's lateral position about its lane's centre line (SDLP) [m]",
     )
     off_lane_weight: float = param(
-        0.3, lo=0.0, hi=0.99, doc="lateral_model = gaussian: the share of positions off the mapped lane (the heavy tail)",
+        0.2, lo=0.0, hi=0.99, doc="lateral_model = gaussian: the share of positions off the mapped lane (the heavy tail)",
     )
     off_lane_sigma_m: float = param(
-        4.0, lo=0.1, hi=100.0, doc="lateral_model = gaussian: 1-sigma of a position off the mapped lane [m]",
+        7.75, lo=0.1, hi=100.0, doc="lateral_model = gaussian: 1-sigma of a position off the mapped lane [m]",
     )
     use_heading: bool = param(
         True, doc="a moving vehicle is only matched to a lane that points its way (velocity of its fix)"

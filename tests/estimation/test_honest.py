@@ -239,19 +239,17 @@ def test_a_filter_that_lost_the_truth_bursts_and_recovers(grid_lane_map):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known limit (README Known limits): standing cars at a crossroad can settle in a wrong-lane "
-                   "mode chosen at the first updates (seeds 1 and 4); see docs/results.md")
 def test_the_95_percent_ellipse_of_standing_cars_covers_the_truth(grid_lane_map):
     """The hard case for coverage: four cars standing on crossing roads with 4 m common
-    errors, where the lanes allow several modes. Over the last minute of two minutes, the
-    ellipses of the centralized and decentralized filters should cover the truth at least
-    80 % of the time on every seed. They do not yet (measured: seed 1 centralized 0.18,
-    decentralized 0.77; seed 4 0.41 / 0.55; seed 2 1.00 / 1.00): from a prior 5 m wide per
-    satellite, 200 particles put about one particle near each lane mode, the first updates
-    keep whichever mode happened to have one, and a random walk of 0.1 m/sqrt(s) explores
-    too slowly to leave it (the redraws around the opposite-lane mode narrow the gap only
-    slowly: NEES 22 after 10 s, 5 after 2 minutes on seed 1). Strict: it fails the day
-    the filters become honest here, so that this mark goes."""
+    errors, where the lanes allow several modes (a lane across either way). Over the last
+    minute of two, the ellipses of the centralized and decentralized filters cover the
+    truth at least 80 % of the time on every seed. Until issue 24 they did not (seed 1
+    centralized 0.18, decentralized 0.77; seed 4 0.41 / 0.55): the first updates kept
+    whichever mode happened to have particles, and nothing brought the other back. Now the
+    Metropolis-Hastings move (lane jumps among its proposals) keeps the particles
+    distributed over the modes as the posterior has them (0.99-1.00 on both seeds); the
+    posterior is bimodal, so the Gaussian ellipse of its mean and covariance covers more
+    than 95 %."""
     cover = {}
     for seed in (1, 4):
         sc, fixes = _standing_crossroad(grid_lane_map, seed)

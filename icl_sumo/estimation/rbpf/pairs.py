@@ -113,12 +113,20 @@ def reorder_states(states: PairStates, pair_filter: np.ndarray, rows: np.ndarray
 
 def standing_members(pv: np.ndarray, fix: FixInput, standing_speed_mps: float) -> np.ndarray:
     """``[K]`` members that stand still: their receiver's speed below
-    ``standing_speed_mps`` (``estimation.road.standing_speed_mps``; unknown speed: not standing)."""
+    ``standing_speed_mps`` (``estimation.road.standing_speed_mps``; unknown speed: not
+    standing), or, when the fixes carry directions of travel (``fix.heading_deg``), a
+    member that has not driven since it appeared (no direction known: the runner's rule).
+    The second keeps a car that never moved standing when its receiver's velocity noise
+    crosses the threshold (half the epochs of a standing receiver with 1 m of noise): each
+    such crossing would count its lane again, as a new factor instead of a ratio."""
     if fix.vel_mps is None:
         return np.zeros(len(pv), bool)
     vel = np.asarray(fix.vel_mps, float)[pv]
     with np.errstate(invalid="ignore"):
-        return np.hypot(vel[:, 0], vel[:, 1]) < standing_speed_mps
+        slow = np.hypot(vel[:, 0], vel[:, 1]) < standing_speed_mps
+    if fix.heading_deg is not None:
+        slow |= ~np.isfinite(np.asarray(fix.heading_deg, float)[pv])
+    return slow
 
 
 class PairStore:

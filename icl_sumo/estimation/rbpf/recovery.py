@@ -86,9 +86,10 @@ class Recovery:
         ginv = _mean_map_inverse(fix, pf, pv, f, s, rows)  # [R, S, 2]
         # the draws by filter row (ascending), whatever the update's order of the filters
         by_row = np.argsort(np.argsort(rows, kind="stable"), kind="stable")
-        d = (rng.standard_normal((rows.size, p, 2)) * cfg.recovery.sigma_m)[by_row]
-        u = rng.random((rows.size, p))[by_row]
+        z = rng.standard_normal((rows.size, p, 2))[by_row]
+        u_kind, u_pick, u = (rng.random((rows.size, p))[by_row] for _ in range(3))
         u_acc = rng.random((rows.size, p))[by_row]
+        d = self._steps(lane_map, fix, pv_s, starts, z, u_kind, u_pick)
         cur = state.bias_m[rows]  # [R, P, S]
         prop = cur + np.einsum("rpi,rsi->rps", d, ginv)
         sig2 = np.square(np.broadcast_to(state.prior_sigma_m, (s,)))
@@ -104,6 +105,29 @@ class Recovery:
         self.moves += int(take.sum())
         self.accepted += int(acc.sum())
         return rows
+
+    def _steps(self, lane_map, fix: FixInput, pv_s, starts, z, u_kind, u_pick) -> np.ndarray:
+        """``[R, P, 2]`` the proposal's position-domain steps of filters with members
+        ``pv_s`` (grouped from ``starts[R]``): half of them ``sigma_m`` Gaussian, half a
+        jump by one lane width across the lane of one of the filter's members (picked at
+        random, each sign alike) plus a tenth of that Gaussian -- the moves between lane
+        modes that a plain Gaussian step makes rarely. Each part is symmetric (a step and
+        its opposite alike likely) and its lanes are those at the members' own fixes, not
+        at the particle moved, so the proposal is symmetric and the acceptance is the
+        target's ratio."""
+        sigma = self.config.recovery.sigma_m
+        d = z * sigma
+        q = lane_map.nearest(np.asarray(fix.xy_m, float)[pv_s, 0], np.asarray(fix.xy_m, float)[pv_s, 1],
+                             max_dist_m=self.config.road.match_max_dist_m)
+        lane = np.asarray(q.lane)
+        h = np.radians(np.nan_to_num(np.asarray(q.heading_deg, float)))
+        jump = np.where((lane >= 0)[:, None], np.stack([-np.cos(h), np.sin(h)], -1)
+                        * np.nan_to_num(np.asarray(q.width_m, float))[:, None], 0.0)  # [K_s, 2] one lane across
+        n_r = np.diff(np.r_[starts, len(pv_s)])
+        pick = starts[:, None] + np.minimum((u_pick * n_r[:, None]).astype(int), n_r[:, None] - 1)  # [R, P]
+        sign = np.where(u_kind < 0.25, -1.0, 1.0)  # u_kind < 0.5: a jump, either way
+        lanes_jump = sign[..., None] * jump[pick] + 0.1 * d
+        return np.where((u_kind < 0.5)[..., None], lanes_jump, d)
 
     def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
                ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:

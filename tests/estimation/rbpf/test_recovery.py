@@ -121,6 +121,7 @@ def test_the_move_leaves_a_known_posterior_unchanged(grid_lane_map):
     cfg, st, rng, fix = _standing_car(grid_lane_map, p, sigma, seed=3)
     cov = np.diag([0.04, 0.04])
     c1, w = _grid_posterior(cfg, grid_lane_map, fix, cov, sigma)
+    st.bias_m[0] = sigma * rng.standard_normal((p, 3))  # the other columns: their prior
     st.bias_m[0, :, 1] = rng.choice(c1, size=p, p=w) + rng.uniform(-0.5, 0.5, p) * (c1[1] - c1[0])
     st.log_w[:] = -np.log(p)
     store = _store(cfg, grid_lane_map, fix, st.bias_m[0], cov)
