@@ -264,9 +264,16 @@ class EstimationConfig:
         150.0, lo=0.0, hi=1e6,
         doc="correlation time of a receiver's fix error (non-common part) [s]; its road-conditioned estimate decays with it",
     )
+    # Measured again for issue 24 with the common errors off (gnss.common_scale = 0), where
+    # a fix's error is its receiver's own: the median NEES of the fixes against their
+    # reported covariance is 3.9 on rush hour at 0.1 (60 s, seed 1, moving receivers a few
+    # minutes old) and 4.1 on crossroad4 (60 s, seed 2, standing), against 1.39 for an
+    # honest one: the receivers' errors have 2.8-2.9 times the variance they report in
+    # their first minutes (the carrier smoothing still converging), more than the 2 of
+    # receivers standing for 25 minutes above. 3 covers both.
     fix_cov_scale: float = param(
-        2.0, lo=0.0, hi=1e4,
-        doc="the filters take a fix's error covariance as this times what its receiver reports (measured ~2; raw code ~3)",
+        3.0, lo=0.0, hi=1e4,
+        doc="the filters take a fix's error covariance as this times what its receiver reports (measured 2-2.9)",
     )
     rising_satellite_draw: str = param(
         "conditional", choices=("conditional", "prior"),

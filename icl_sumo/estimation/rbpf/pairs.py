@@ -47,8 +47,11 @@ class PairStates:
     else 0; standing: ``[K]`` bool, the member stands still (stored: stood at its last
     update; its ``mu, cov`` are then the unconditioned parent); t_s: ``[K]`` time of the
     pair's last update (the bank's clock) [s]; sats: ``[K]`` uint64 bit mask of the
-    member's satellites then (a change renews its fix error). The bank's stored states
-    keep ``mu`` and ``log_z`` in float32 with ``estimation.compute.store_float32``.
+    member's satellites then (a change renews its fix error); r_cov: ``[K, 2, 2]`` the
+    fix's own error covariance ``R`` then (``fix_cov_scale`` times what its receiver
+    reported, floored), the scale against which the state's information is kept
+    (:func:`rescaled_covariance`; None: not known). The bank's stored states keep ``mu``
+    and ``log_z`` in float32 with ``estimation.compute.store_float32``.
     """
 
     key: np.ndarray
@@ -58,22 +61,45 @@ class PairStates:
     standing: np.ndarray
     t_s: np.ndarray
     sats: np.ndarray
+    r_cov: np.ndarray | None = None
 
     def take(self, idx: np.ndarray) -> "PairStates":
         return PairStates(self.key[idx], self.mu[idx], self.cov[idx], self.log_z[idx], self.standing[idx],
-                          self.t_s[idx], self.sats[idx])
+                          self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx])
 
     def keep(self, idx: np.ndarray) -> "PairStates":
         """:meth:`take` of increasing rows ``idx``, the large arrays compacted in place
         (:func:`.state_kernels.compact_rows`: this object's arrays are changed; no copy of
         their size). For the bank's own stored states, which nothing else holds."""
         return PairStates(self.key[idx], compact_rows(self.mu, idx), self.cov[idx], compact_rows(self.log_z, idx),
-                          self.standing[idx], self.t_s[idx], self.sats[idx])
+                          self.standing[idx], self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx])
 
     @staticmethod
     def empty(n_particles: int) -> "PairStates":
         return PairStates(np.zeros(0, np.uint64), np.zeros((0, n_particles, 2)), np.zeros((0, 2, 2)),
-                          np.zeros((0, n_particles)), np.zeros(0, bool), np.zeros(0), np.zeros(0, np.uint64))
+                          np.zeros((0, n_particles)), np.zeros(0, bool), np.zeros(0), np.zeros(0, np.uint64),
+                          np.zeros((0, 2, 2)))
+
+
+def rescaled_covariance(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """The predicted covariance of a fix-error state ``[K, 2, 2]`` whose fix's own error
+    covariance went from ``R_then`` to ``R_now`` as it decorrelated by ``rho[K]``: the
+    state's covariance relative to its fix's, ``N = L_then^-1 P L_then^-T`` (``L L^T = R``),
+    relaxes to the identity, ``P_now = L_now (rho^2 N + (1 - rho^2) I) L_now^T``. A state
+    that knows nothing beyond its fix (``P = R_then``) predicts to ``R_now`` whatever
+    ``R_then`` was: a receiver that has just started reports metres and converges to
+    decimetres within a minute, and its state follows it instead of keeping the metres for
+    the fix error's correlation time (150 s: the ellipses of issue 24 that were twice too
+    wide). What conditioning on the road taught it (``N < I`` across the lane) fades with
+    ``rho^2``, as the Gauss-Markov fix error's information does."""
+    l_then = np.linalg.cholesky(r_then_m2)
+    l_now = np.linalg.cholesky(r_now_m2)
+    x = np.linalg.solve(l_then, p_m2)  # L^-1 P
+    n = np.linalg.solve(l_then, np.swapaxes(x, -1, -2))  # L^-1 (L^-1 P)^T = L^-1 P L^-T
+    r2 = np.square(np.asarray(rho, float))[:, None, None]
+    m = r2 * 0.5 * (n + np.swapaxes(n, -1, -2)) + (1.0 - r2) * np.eye(2)
+    out = l_now @ m @ np.swapaxes(l_now, -1, -2)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
 def pair_hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
@@ -190,9 +216,10 @@ class PairStore:
         kept for ``state_memory_s`` when the member missed updates) has its state decay as
         the fix error decorrelates over the time since its last update (``rho = exp(-dt /
         fix_error_tau_s)``; ``rho = 0`` when the member's satellites changed, which renews
-        its fix error): ``mu <- rho mu``, ``cov <- rho^2 cov + (1 - rho^2) R`` with ``R``
-        the fix's own covariance (``fix_cov_scale`` times the reported one, floored at
-        ``min_cross_sigma_m``). A new pair starts at ``mu = 0``, ``cov = R``. A member that
+        its fix error): ``mu <- rho mu``, and its covariance relaxes to ``R``, the fix's own
+        covariance now (``fix_cov_scale`` times the reported one, floored at
+        ``min_cross_sigma_m``), relative to the fix's covariance at its last update
+        (:func:`rescaled_covariance`: ``cov <- rho^2 cov + (1 - rho^2) R`` when ``R`` stays). A new pair starts at ``mu = 0``, ``cov = R``. A member that
         stood still at its last update keeps the log-likelihood of that update (``log_z``)
         for the ratio of its next one. ``config``: :class:`~icl_sumo.estimation.config.EstimationConfig`.
         """
@@ -217,16 +244,18 @@ class PairStore:
             has[has] = t_s - st.t_s[src[has]] <= cfg.road.state_memory_s
             s_ = src[has]
             age = t_s - st.t_s[s_]
-            cov[has] = st.cov[s_]
             tau = cfg.fix_error_tau_s
             r = np.exp(-age / tau) if tau > 0 else np.zeros(age.size)
             rho[has] = np.where(st.sats[s_] == sats[has], r, 0.0)
+            if st.r_cov is not None:  # relative to the fix's own covariance then and now
+                cov[has] = rescaled_covariance(st.cov[s_], st.r_cov[s_], r_cov[has], rho[has])
+            else:
+                cov[has] = (rho[has] ** 2)[:, None, None] * st.cov[s_] + (1.0 - rho[has] ** 2)[:, None, None] * r_cov[has]
         src = np.where(has, src, -1)
         use_z = st.standing[np.maximum(src, 0)] & has if len(st.standing) else np.zeros(k, bool)  # stood: its ratio
         mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
-        cov = (rho * rho)[:, None, None] * cov + (1.0 - rho * rho)[:, None, None] * r_cov
         return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.road.standing_speed_mps), np.full(k, t_s),
-                          sats)
+                          sats, r_cov)
 
     def begin_update(self, pf: np.ndarray, states: PairStates, t_s: float, memory_s: float,
                      float32: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -243,7 +272,7 @@ class PairStore:
         dtype = np.float32 if float32 else np.float64  # the stored states' (their memory: config)
         mu_s, cov_s, log_z_s = np.empty((n_all, p, 2), dtype), np.empty((n_all, 2, 2)), np.empty((n_all, p), dtype)
         mu_s[k:], cov_s[k:], log_z_s[k:] = kept.mu, kept.cov, kept.log_z  # the kept pairs now, then freed
-        self._kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats)
+        self._kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats, kept.r_cov)
         self.states = None
         return mu_s, cov_s, log_z_s
 
@@ -255,7 +284,9 @@ class PairStore:
         self.rows = np.concatenate([pf, self.rows])
         self.states = PairStates(np.concatenate([states.key, kept.key]), mu_s, cov_s, log_z_s,
                                  np.concatenate([states.standing, kept.standing]),
-                                 np.concatenate([states.t_s, kept.t_s]), np.concatenate([states.sats, kept.sats]))
+                                 np.concatenate([states.t_s, kept.t_s]), np.concatenate([states.sats, kept.sats]),
+                                 None if states.r_cov is None or kept.r_cov is None
+                                 else np.concatenate([states.r_cov, kept.r_cov]))
 
     def copy_particles(self, rows: np.ndarray, dest: np.ndarray, src: np.ndarray) -> None:
         """In place: in the stored pairs of filters ``rows[T]`` (ascending), particle
