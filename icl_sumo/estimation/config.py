@@ -151,6 +151,11 @@ class RecoveryConfig:
     updates: int = param(2, lo=1, hi=10_000, doc="updates below the trigger before a burst")
     burst_fraction: float = param(0.25, lo=0.0, hi=1.0, doc="share of a lost filter's particles redrawn")
     burst_sigma_m: float = param(10.0, lo=0.0, hi=1000.0, doc="position-domain shift of a burst, 1-sigma [m]")
+    burst_min_members: int = param(
+        2, lo=1, hi=10_000,
+        doc="only a filter of at least this many members bursts (one car alone that fits no lane is more likely "
+            "off the map than the common errors jumped)",
+    )
     jump_probability: float = param(
         1e-3, lo=1e-12, hi=0.5,
         doc="the jump model of a burst: the prior probability that the common errors jump at an update (a "

@@ -145,11 +145,14 @@ def make_scenario(
     n_sats: int = 8,
     seed: int = 1,
     noise_tau_s: float = 0.0,
+    lateral_offset_m=None,
 ) -> Scenario:
     """Vehicles on ``lanes`` (one each, lane index into ``lane_map``) driving along them.
 
     ``noise_tau_s`` > 0 makes the receivers' own errors correlated in time (an AR(1) per
-    vehicle and satellite, like multipath); 0: white.
+    vehicle and satellite, like multipath); 0: white. ``lateral_offset_m[T, V]`` (or
+    ``[T, 1]``): the truth that far to the left of its lane's centre line at each epoch (a
+    car that leaves its lane or the map: a parking lot, a road the map does not have).
     """
     rng = np.random.default_rng(seed)
     frame = GeoFrame.ann_arbor()
@@ -165,6 +168,9 @@ def make_scenario(
     t = np.arange(n_epochs) * dt_s
     s = s0[None, :] + speeds[None, :] * t[:, None]
     truth = a[None] + s[..., None] * u[None]
+    if lateral_offset_m is not None:  # to the left of the direction of travel
+        left = np.stack([-u[:, 1], u[:, 0]], axis=-1)  # [V, 2]
+        truth = truth + np.broadcast_to(np.asarray(lateral_offset_m, float), (n_epochs, v))[..., None] * left[None]
     sat0, vel = satellites(frame, n_sats, seed=seed + 100)
     sat = sat0[None] + t[:, None, None] * vel[None]
     if bias_m is None:  # a raw error of 5 m

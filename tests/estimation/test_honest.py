@@ -275,3 +275,32 @@ def test_only_a_car_that_could_face_both_ways_counts_as_of_unknown_direction(div
                   channel=lossless(1000.0))
     bank = run.mechanisms["centralized"].filters.bank
     assert bank.ambiguous.tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_car_that_leaves_the_map_does_not_drag_its_filter(grid_lane_map, seed):
+    """One car alone on an east-west road drives off it: 8 m to the left for 12 s (a
+    parking lot, a street the map lacks), then back. Its filter (decentralized, no
+    neighbours) keeps it where its receiver puts it while it is off: the lane-keeping
+    model's heavy tail holds the off-lane position as possible, and a filter of one member
+    does not burst onto a lane (a jump of the common errors would move every receiver).
+    Its error stays within the receiver's alone, during the excursion and over the run
+    (seed 3: within 1.1 times over the run; back on the road it takes the lane that fits
+    its fix, which here is not its own: a lane-level error of the one car's filter)."""
+    n = 400
+    t = np.arange(n) * 0.1
+    off = np.interp(t, [0, 10, 14, 26, 30, 40], [0, 0, 8, 8, 0, 0])[:, None]
+    sc = make_scenario(grid_lane_map, road_lanes(grid_lane_map, "ew")[[0]], speeds_mps=np.array([4.0]), n_epochs=n,
+                       seed=seed, lateral_offset_m=off, noise_sigma_m=0.5)
+    fixes = receiver_fixes(sc)
+    _, out = _run(grid_lane_map, sc, fixes, estimation_config(mechanisms=("raw", "decentralized")), seed=seed,
+                  channel=lossless(1000.0))
+    err = {m: np.array([np.hypot(st.by_mechanism[m].x_m[0] - sc.truth_xy_m[k, 0, 0],
+                                 st.by_mechanism[m].y_m[0] - sc.truth_xy_m[k, 0, 1]) for k, st in enumerate(out)])
+           for m in ("raw", "decentralized")}
+    away = (t >= 10) & (t <= 30)
+    print({m: (e[away].mean().round(2), np.sqrt(np.mean(e[50:] ** 2)).round(2)) for m, e in err.items()})
+    assert err["decentralized"][away].mean() <= err["raw"][away].mean() + 0.2
+    assert np.quantile(err["decentralized"][away], 0.95) <= np.quantile(err["raw"][away], 0.95) + 0.3
+    rmse = {m: np.sqrt(np.mean(e[50:] ** 2)) for m, e in err.items()}
+    assert rmse["decentralized"] <= 1.1 * rmse["raw"]

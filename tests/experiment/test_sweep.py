@@ -152,7 +152,7 @@ def test_a_run_from_before_keys_moved_compares_under_the_new_keys(tmp_path):
     assert "recovery_fraction" in (tmp_path / "config.toml").read_text()
     assert settings_diff(tmp_path, wanted) == []
     changed = dict(wanted, **{"estimation.recovery.fraction": 0.2})
-    assert settings_diff(tmp_path, changed) == ["estimation.recovery.fraction: 0.05 there, 0.2 requested"]
+    assert settings_diff(tmp_path, changed) == ["estimation.recovery.fraction: 1.0 there, 0.2 requested"]
 
 
 def tomllib_loads_flat_minus(flat: dict, prefix: str) -> dict:

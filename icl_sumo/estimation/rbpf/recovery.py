@@ -140,7 +140,10 @@ class Recovery:
         ``recovery.burst_fraction`` (``b``) of its particles, those with the lowest weights,
         are replaced by draws from a jump model: ``C' = C_a + G+ d``, ``a`` drawn by weight,
         ``d ~ N(0, recovery.burst_sigma_m^2 I_2)``, ``G+`` the minimum-norm inverse of the
-        members' mean bias-to-position map. The model: at an update the common errors jump
+        members' mean bias-to-position map. Only a filter of at least
+        ``recovery.burst_min_members`` members bursts: a car alone that fits no lane is
+        more likely off the map (a parking lot, a street the map lacks) than the common
+        errors of every receiver jumped, and a burst would drag it onto a lane. The model: at an update the common errors jump
         so with probability ``lambda = recovery.jump_probability``; the particles are then
         a draw from the mixture proposal ``(1 - b) T + b J`` of the predictive ``(1 -
         lambda) T + lambda J`` (``T`` the Gauss-Markov step, ``J`` the jump), and each new
@@ -152,7 +155,10 @@ class Recovery:
         cfg = self.config
         pf = np.asarray(pair_filter, int)
         f, p, s = state.n_filters, state.n_particles, len(state.prn)
-        rows = np.unique(pf)
+        rows, n_members = np.unique(pf, return_counts=True)
+        # one member alone cannot tell a jump of the common errors (which moves every
+        # receiver) from its own excursion off the map: its filter does not burst
+        rows = rows[n_members >= cfg.recovery.burst_min_members]
         burst = self._bursting(f, rows, fit)
         m = np.zeros(f, dtype=int)
         m[burst] = int(round(cfg.recovery.burst_fraction * p))
