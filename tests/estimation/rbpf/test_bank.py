@@ -330,3 +330,28 @@ def test_a_block_gets_the_shifts_of_the_whole_update(grid_lane_map, crossing):
     np.testing.assert_array_equal(pair_shift(bank.bias_m, pf[block], pv[block], fi, width), whole[block])
     with pytest.raises(ValueError, match="width"):
         pair_shift(bank.bias_m, pf, pv, fi, 1)
+
+
+@pytest.mark.parametrize("dynamics", ["gauss_markov", "random_walk"])
+def test_a_filter_with_no_road_information_keeps_its_prior_width(dynamics):
+    """A bank of filters told nothing (no road, no residuals) for 10 minutes at 2 Hz (two
+    of its correlation times, 300 s): with the budget's Gauss-Markov dynamics its particles
+    keep each satellite's prior width (1.5, 3, 4.5 m) and stay centred; the paper's random
+    walk (0.1 m/sqrt(s)) spreads them beyond it, by about sigma sqrt(t) (2.4 m)."""
+    from icl_sumo.experiment.synthetic import small_fix_input
+
+    cfg = estimation_config(n_particles=400, road=RoadConfig(enabled=False), dynamics=dynamics)
+    bank = FastRbpfBank(cfg, None, np.random.default_rng(5))
+    fix = small_fix_input(v=2, s=3)
+    sig = np.array([1.5, 3.0, 4.5])
+    fix = FixInput(fix.prn, fix.xy_m, fix.cov_xy_m2, fix.bias_to_xy, prior_sigma_m=sig, prior_tau_s=np.full(3, 300.0))
+    bank.set_satellites(fix.prn, sig, fix.prior_tau_s)
+    bank.set_filters(["a", "b"])
+    for k in range(1200):
+        bank.step(0.5 if k else 0.0, np.array([0, 1]), np.array([0, 1]), fix)
+    spread = bank.bias_m.std(axis=1)  # [F, S]
+    if dynamics == "gauss_markov":
+        np.testing.assert_allclose(spread, np.broadcast_to(sig, spread.shape), rtol=0.12)
+        assert np.all(np.abs(bank.bias_m.mean(axis=1)) < 0.2 * sig)
+    else:
+        assert np.all(spread > 0.9 * np.sqrt(sig**2 + 0.1**2 * 600.0))
