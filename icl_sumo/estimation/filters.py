@@ -138,10 +138,11 @@ class ExactFilters:
         self.receiver = receiver
         self.motion = motion
         self.filters: dict[Hashable, ExactRbpf] = {}
+        self._bursts = 0
 
     @property
     def bursts(self) -> int:
-        return 0  # the exact filter has no recovery (it is the reference of the plain RBPF)
+        return self._bursts  # summed over the filters' updates (a split's copy does not count its parent's again)
 
     def _make(self, keys: Sequence, parent_keys: Sequence) -> None:
         prev, out = self.filters, {}
@@ -179,7 +180,10 @@ class ExactFilters:
         for a, b in zip(starts[:-1], starts[1:]):
             j, mem = int(pf[a]), pv[a:b]
             head = None if fix.heading_deg is None else np.asarray(fix.heading_deg, float)[mem]
-            st = filters[j].update([ids[i] for i in mem], pr[mem], obs.sat_ecef_m, sig[mem], ok[mem], heading_deg=head)
+            before = filters[j].recovery.bursts
+            st = filters[j].update([ids[i] for i in mem], pr[mem], obs.sat_ecef_m, sig[mem], ok[mem], heading_deg=head,
+                                   fix=fix, fix_rows=mem)
+            self._bursts += filters[j].recovery.bursts - before
             bias[j], ess[j] = st.bias_m, st.ess
             own = plan.report_pair[mem] == np.arange(a, b)  # members that report from this filter
             xy[mem[own]] = st.xy_m[own]

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Hashable, Sequence
 
 import numpy as np
+from scipy.special import logsumexp
 
 from ..errors import IclError
 from ..gnss.config import ReceiverConfig
@@ -51,6 +52,8 @@ from ..gnss.solution import (
 from .config import EstimationConfig
 from .mapmatch import road_measurement, road_settings
 from .rbpf import (
+    FixInput,
+    Recovery,
     aligned_columns,
     condition_prior,
     draw_ancestors,
@@ -61,6 +64,17 @@ from .rbpf import (
     prior_sigmas,
     normalise_log_weights,
 )
+from .rbpf.pairs import standing_members
+from .rbpf.recovery import (
+    jump_log_weight,
+    mean_map_inverse,
+    move_accepted,
+    move_draws,
+    prior_log_ratio,
+    proposal_steps,
+)
+from .rbpf.resampling import systematic_draws
+from .rbpf.road import heading_unknown
 
 
 @dataclass(frozen=True)
@@ -102,8 +116,12 @@ class ExactRbpf:
         self.bias_m: np.ndarray | None = None  # [P, S]
         self.log_w = np.full(self.n_particles, -np.log(self.n_particles))
         self.members: list[Hashable] = []
-        self.mean = np.zeros((self.n_particles, 0, 6))
+        self.mean = np.zeros((self.n_particles, 0, 6))  # [P, M, 6] the stored members' EKFs
         self.cov = np.zeros((self.n_particles, 0, 6, 6))
+        self.log_z = np.zeros((self.n_particles, 0))  # [P, M] a standing member's last road log-likelihood, else 0
+        self.standing = np.zeros(0, bool)  # [M] the member stood still at its last update
+        self.t_last = np.zeros(0)  # [M] the time of its last update [s]
+        self.recovery = Recovery(config)  # the moves' and bursts' counts
         self._t_s: float | None = None
         self._first = True
         self._dt = 0.0
@@ -143,14 +161,16 @@ class ExactRbpf:
         sat_ecef_m: np.ndarray,
         sigma_m: np.ndarray,
         valid: np.ndarray | None = None,
+        fix: FixInput | None = None,
     ) -> ExactStep:
         """Advance to ``t_s`` with the members' pseudo-ranges: :meth:`predict`, then :meth:`update`.
 
         ``vehicle_ids[V]``, ``prn[S]``, ``pr_m[V, S]`` (NaN = not measured),
-        ``sat_ecef_m[S, 3]``, ``sigma_m[V, S]`` (noise std for the EKFs), ``valid[V, S]``.
+        ``sat_ecef_m[S, 3]``, ``sigma_m[V, S]`` (noise std for the EKFs), ``valid[V, S]``;
+        ``fix``: the same vehicles' fixes, in order (standing members, recovery: :meth:`update`).
         """
         self.predict(t_s, prn)
-        return self.update(vehicle_ids, pr_m, sat_ecef_m, sigma_m, valid)
+        return self.update(vehicle_ids, pr_m, sat_ecef_m, sigma_m, valid, fix=fix)
 
     def predict(self, t_s: float, prn: Sequence[int], prior_sigma_m=None, prior_tau_s=None) -> None:
         """The satellites of ``t_s`` (a new one's column from the prior), and the common
@@ -177,28 +197,20 @@ class ExactRbpf:
         Each new particle takes the EKF states of the member vehicles from one of this
         filter's own particles, ``ancestor[P]``, shifted for the difference of the common
         errors by each member's bias-to-state map (x, y and clock rows of the WLS map at
-        its position: the steady-state effect of a constant bias, the fast filter's model).
-        ``sat_ecef_m[S, 3]``, ``sigma_m[V_members, S]`` (default 1 m) of this epoch.
+        its position: the steady-state effect of a constant bias, the fast filter's model),
+        and that particle's stored road likelihoods (the ratio form's denominators, as the
+        fast filter's stored pairs follow their ancestors). ``sat_ecef_m[S, 3]``,
+        ``sigma_m[M, S]`` (the stored members'; default 1 m) of this epoch.
         """
         anc = np.asarray(ancestor, dtype=int)
         new = np.asarray(bias_m, float)
         delta = new - self.bias_m[anc]  # [P, S]
-        mean, cov = self.mean[anc], self.cov[anc]  # [P, V, 6], [P, V, 6, 6]
-        v = mean.shape[1]
-        if v:
-            xy = mean[:, :, [IX, IY]].mean(axis=0)  # [V, 2]: the map is the same for all particles
-            sat = broadcast_satellites(sat_ecef_m, v)
-            _rho, _u, hxy, _b, _lon, _lat, _ = receiver_geometry(self.frame, xy[:, 0], xy[:, 1],
-                                                                 np.full(v, self.frame.ground_height_m), sat)
-            sig = np.broadcast_to(np.asarray(1.0 if sigma_m is None else sigma_m, float), hxy.shape[:2])
-            m_map = np.nan_to_num(bias_to_state_map(hxy, sig, np.ones(hxy.shape[:2], bool)))  # [V, 3, S]
-            shift = np.einsum("vks,ps->pvk", m_map, delta)  # [P, V, 3]
-            mean = mean.copy()
-            mean[:, :, IX] -= shift[..., 0]
-            mean[:, :, IY] -= shift[..., 1]
-            mean[:, :, IB] -= shift[..., 2]
+        mean, cov = self.mean[anc], self.cov[anc]  # [P, M, 6], [P, M, 6, 6]
+        if mean.shape[1]:
+            m_map = bias_state_maps(self.frame, mean[:, :, [IX, IY]].mean(axis=0), sat_ecef_m, sigma_m)
+            mean = shifted_means(mean, m_map, delta)
         self.bias_m = new
-        self.mean, self.cov = mean, cov
+        self.mean, self.cov, self.log_z = mean, cov, self.log_z[anc]
         self.log_w = np.full(self.n_particles, -np.log(self.n_particles))
 
     def update(
@@ -209,48 +221,96 @@ class ExactRbpf:
         sigma_m: np.ndarray,
         valid: np.ndarray | None = None,
         heading_deg: np.ndarray | None = None,
+        fix: FixInput | None = None,
+        fix_rows: np.ndarray | None = None,
     ) -> ExactStep:
-        """The members' EKF updates, weights, estimate and resampling after :meth:`predict`.
+        """The members' EKF updates, weights, estimate, resampling and recovery after :meth:`predict`.
 
         ``heading_deg[V]``: the members' directions of travel for the lane query (NaN:
-        unknown; the fast filter's :attr:`FixInput.heading_deg`); None: from each member's
-        weighted-mean EKF velocity when faster than ``heading_min_speed_mps`` (one
-        direction per vehicle, as the grouped lane query takes it).
+        unknown; the fast filter's :attr:`FixInput.heading_deg`); None: ``fix``'s, else
+        from each member's weighted-mean EKF velocity when faster than
+        ``heading_min_speed_mps`` (one direction per vehicle, as the grouped lane query
+        takes it). ``fix``: the vehicles' fixes as the fast filter takes them and
+        ``fix_rows[V]`` the members' rows in it (default ``0..V-1``): with them the
+        members standing still (:func:`.rbpf.pairs.standing_members`) enter in ratio form,
+        the lane query gets their velocities, and recovery runs (its proposal is made at
+        the fixes); without them no member stands and there is no recovery.
         """
         cfg = self.config
         ids = list(vehicle_ids)
-        prn = self.prn
+        pr, ok, sig = self._measurements(ids, pr_m, sigma_m, valid)
+        v = pr.shape[0]
+        rows = np.arange(v) if fix_rows is None else np.asarray(fix_rows, int)
+        if self._first and cfg.use_residual and v:
+            self._condition_first(pr, sat_ecef_m, sig, ok)
+        mean, cov, ll, kept, log_z_prev = self._gnss_update(ids, np.where(ok, pr, 0.0), sat_ecef_m, sig, ok)
+        conditioning = cfg.road.enabled and cfg.road.conditioning
+        standing = (standing_members(rows, fix, cfg.road.standing_speed_mps) if (fix is not None and conditioning)
+                    else np.zeros(v, bool))
+        head, vel = self._directions(heading_deg, fix, rows, mean, kept)
+        mean_post, cov_post = mean, cov
+        log_z = np.zeros((self.n_particles, v))
+        fit, oneway = np.nan, np.zeros(v, bool)
+        if cfg.road.enabled and v:
+            meas = self._road(mean, cov, head, vel)
+            fit = float(logsumexp(self.log_w + meas.log_lik.sum(axis=1))) / v  # under the weights before the update
+            oneway = self._oneway(meas)
+            if conditioning:  # a standing member: the ratio to its last update's likelihood
+                ll += (meas.log_lik - log_z_prev).sum(axis=1)
+                mean_post, cov_post = _conditioned(mean, cov, meas)
+                log_z = np.where(standing[None, :], meas.log_lik, 0.0)
+            else:
+                ll += meas.log_lik.sum(axis=1)
+        # stored: a standing member's EKF unconditioned (the parent of its conditioning), a moving one's conditioned
+        st = standing[None, :, None]
+        self._store(ids, np.where(st, mean, mean_post), np.where(st[..., None], cov, cov_post), log_z, standing)
+        self.log_w = normalise_log_weights(self.log_w + ll)
+        ess = float(effective_sample_size(self.log_w))
+        xy, cov_xy, bias = self._estimate(mean_post, cov_post)
+        resampled = self._resample_if_needed()
+        if fix is not None and v and Recovery.wanted(cfg):
+            sig_all = self._stored_sigmas(sig)
+            self._move(fix, rows, sat_ecef_m, sig_all, standing & heading_unknown(cfg, rows, fix) & ~oneway, head, vel)
+            self._inject(fix, rows, sat_ecef_m, sig_all, fit)
+        return ExactStep(xy, bias, ess, bool(resampled), cov_xy)
+
+    # -- the update's parts -------------------------------------------------------------
+    def _measurements(self, ids: list, pr_m, sigma_m, valid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(pr[V, S], ok[V, S], sigma[V, S])`` of an update, checked against the satellites."""
         pr = np.atleast_2d(np.asarray(pr_m, float))
         v, s = pr.shape
-        if len(ids) != v or len(prn) != s:
+        if len(ids) != v or len(self.prn) != s:
             raise IclError("exact RBPF: vehicle_ids/prn do not match pr_m's shape [V, S]")
         ok = np.isfinite(pr) if valid is None else (np.asarray(valid, bool) & np.isfinite(pr))
-        sig = np.broadcast_to(np.asarray(sigma_m, float), (v, s))
-        pr0 = np.where(ok, pr, 0.0)
-        p = self.n_particles
-        first, dt = self._first, self._dt
+        return pr, ok, np.broadcast_to(np.asarray(sigma_m, float), (v, s))
 
-        if first and cfg.use_residual and v:
-            # start from prior x residual likelihood of the first epoch (as the fast filter)
-            wls = wls_fix(pr, sat_ecef_m, self.frame, sigma_m=sig, valid=ok)
-            fi = fix_input_from_receiver(wls, prn, pr_m=pr, sat_ecef_m=sat_ecef_m, frame=self.frame, sigma_m=sig, valid=ok)
-            a = fi.resid_a.sum(axis=0)
-            b = np.einsum("vst,vt->s", fi.resid_a, fi.resid_nu_m)
-            self.bias_m = condition_prior(self.bias_m[None], self._prior, a[None], b[None])[0]
+    def _condition_first(self, pr, sat_ecef_m, sig, ok) -> None:
+        """The first step's particles from prior x residual likelihood of its epoch (as the fast filter)."""
+        wls = wls_fix(pr, sat_ecef_m, self.frame, sigma_m=sig, valid=ok)
+        fi = fix_input_from_receiver(wls, self.prn, pr_m=pr, sat_ecef_m=sat_ecef_m, frame=self.frame, sigma_m=sig,
+                                     valid=ok)
+        a = fi.resid_a.sum(axis=0)
+        b = np.einsum("vst,vt->s", fi.resid_a, fi.resid_nu_m)
+        self.bias_m = condition_prior(self.bias_m[None], self._prior, a[None], b[None])[0]
 
-        # members: keep (predict + update) or start
-        old = {k: j for j, k in enumerate(self.members)}
-        prev = np.array([old.get(k, -1) for k in ids], dtype=int)
+    def _gnss_update(self, ids: list, pr0, sat_ecef_m, sig, ok):
+        """The members' EKFs predicted and updated with ``pr - C_p`` (a stored member,
+        kept for ``state_memory_s`` since its last update, predicted over the time since
+        it), a new member started from its WLS fix. Returns ``(mean [P, V, 6], cov [P, V,
+        6, 6], ll [P], kept [V], log_z_prev [P, V])``: ``ll`` the innovation
+        log-likelihood (``use_residual``, else 0), ``log_z_prev`` a member's stored road
+        likelihood when it stood at its last update (the ratio's denominator), else 0."""
+        cfg = self.config
+        p, (v, s) = self.n_particles, pr0.shape
+        prev = self._stored_rows(ids)
         kept = prev >= 0
-        mean = np.empty((p, v, 6))
-        cov = np.empty((p, v, 6, 6))
-        ll = np.zeros(p)
+        mean, cov = np.empty((p, v, 6)), np.empty((p, v, 6, 6))
+        ll, log_z_prev = np.zeros(p), np.zeros((p, v))
         if kept.any():
-            kv = np.flatnonzero(kept)
-            m = self.mean[:, prev[kv]].reshape(-1, 6)
-            c = self.cov[:, prev[kv]].reshape(-1, 6, 6)
-            m, c = kf_predict(m, c, dt, self.motion)
+            kv, src = np.flatnonzero(kept), prev[kept]
             nk = len(kv)
+            dt = np.repeat((self._t_s - self.t_last[src])[None, :], p, axis=0).ravel()
+            m, c = kf_predict(self.mean[:, src].reshape(-1, 6), self.cov[:, src].reshape(-1, 6, 6), dt, self.motion)
             prc = (pr0[None, kv, :] - self.bias_m[:, None, :]).reshape(p * nk, s)
             okn = np.broadcast_to(ok[None, kv], (p, nk, s)).reshape(p * nk, s)
             sgn = np.broadcast_to(sig[None, kv], (p, nk, s)).reshape(p * nk, s)
@@ -259,58 +319,202 @@ class ExactRbpf:
             cov[:, kv] = up.cov.reshape(p, nk, 6, 6)
             if cfg.use_residual:
                 ll += up.loglik.reshape(p, nk).sum(axis=1)
+            log_z_prev[:, kv] = np.where(self.standing[src][None, :], self.log_z[:, src], 0.0)
         if (~kept).any():
             nv = np.flatnonzero(~kept)
-            m0, c0 = self._init_members(pr0[nv], sat_ecef_m, sig[nv], ok[nv])
-            mean[:, nv] = m0
-            cov[:, nv] = c0
-        self.members = ids
-        self.mean, self.cov = mean, cov
+            mean[:, nv], cov[:, nv] = self._init_members(pr0[nv], sat_ecef_m, sig[nv], ok[nv])
+        return mean, cov, ll, kept, log_z_prev
 
-        # the road: the likelihood of every particle's posterior position and (road
-        # conditioning) each member's EKF conditioned on being inside its lane
-        if cfg.road.enabled and v:
-            cxy = cov[:, :, [IX, IY]][:, :, :, [IX, IY]]
-            head = None
-            if cfg.road.use_heading:
-                if heading_deg is not None:
-                    head = np.asarray(heading_deg, float).reshape(v)
-                else:
-                    vel = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IVX, IVY]])
-                    fast = np.hypot(vel[:, 0], vel[:, 1]) > cfg.road.heading_min_speed_mps
-                    head = np.where(fast & kept, np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0, np.nan)
-                head = np.broadcast_to(head[None, :], (p, v))
-            meas = road_measurement(self.lane_map, mean[:, :, IX], mean[:, :, IY], cxy, heading_deg=head,
-                                    group=np.arange(v)[None, :], **road_settings(cfg))
-            ll += meas.log_lik.sum(axis=1)
-            if cfg.road.conditioning:
-                # state of a lateral offset: h = n on (x, y); mean += P h (m - d)/s^2 (the
-                # position shift), P += P h h^T P (ratio - 1)/s^2
-                h = np.zeros((p, v, 6))
-                h[..., IX], h[..., IY] = meas.normal[..., 0], meas.normal[..., 1]
-                ph = np.einsum("pvij,pvj->pvi", cov, h)  # [P, V, 6]
-                mean = mean + ph * meas.gain_per_m[..., None]
-                coef = (meas.var_ratio - 1.0) / meas.sigma_m**2
-                cov = cov + np.einsum("pvi,pvj->pvij", ph, ph) * coef[..., None, None]
-                cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-                self.mean, self.cov = mean, cov
-        self.log_w = normalise_log_weights(self.log_w + ll)
-        ess = float(effective_sample_size(self.log_w))
+    def _stored_rows(self, ids: list) -> np.ndarray:
+        """``[V]`` each member's column in the stored states (-1: new, or kept longer than
+        ``state_memory_s``)."""
+        old = {k: j for j, k in enumerate(self.members)}
+        prev = np.array([old.get(k, -1) for k in ids], dtype=int)
+        if prev.size and self._t_s is not None:
+            age = self._t_s - self.t_last[np.maximum(prev, 0)] if len(self.t_last) else np.zeros(prev.size)
+            prev = np.where((prev >= 0) & (age <= self.config.road.state_memory_s), prev, -1)
+        return prev
 
-        # estimate
+    def _store(self, ids: list, mean, cov, log_z, standing) -> None:
+        """Store this update's members (first, in their order) and after them the stored
+        members that missed it, for ``state_memory_s`` since their last update."""
+        now = self._t_s
+        here = set(ids)
+        rest = [j for j, k in enumerate(self.members)
+                if k not in here and now - self.t_last[j] <= self.config.road.state_memory_s]
+        self.members = ids + [self.members[j] for j in rest]
+        self.mean = np.concatenate([mean, self.mean[:, rest]], axis=1)
+        self.cov = np.concatenate([cov, self.cov[:, rest]], axis=1)
+        self.log_z = np.concatenate([log_z, self.log_z[:, rest]], axis=1)
+        self.standing = np.r_[np.asarray(standing, bool), self.standing[rest]]
+        self.t_last = np.r_[np.full(len(ids), now), self.t_last[rest]]
+
+    def _stored_sigmas(self, sig) -> np.ndarray:
+        """``[M, S]`` the stored members' pseudo-range sigmas: this update's (its members
+        are the first rows), 1 m for those that missed it."""
+        m, (v, s) = len(self.members), sig.shape
+        return np.concatenate([sig, np.ones((m - v, s))], axis=0)
+
+    def _directions(self, heading_deg, fix, rows, mean, kept):
+        """The lane query's directions: ``(heading [P, V] or None, vel [1, V, 2] or None)``
+        (as the fast filter's :func:`.rbpf.road.measure_road` takes them)."""
+        cfg = self.config
+        if not cfg.road.use_heading:
+            return None, None
+        p, v = mean.shape[:2]
+        vel = None
+        if fix is not None and fix.vel_mps is not None:
+            vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[rows])[None, :, :]
+        if heading_deg is None and fix is not None and fix.heading_deg is not None:
+            heading_deg = np.asarray(fix.heading_deg, float)[rows]
+        if heading_deg is not None:
+            head = np.asarray(heading_deg, float).reshape(v)
+        elif vel is not None:
+            return None, vel
+        else:
+            ve = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IVX, IVY]])
+            fast = np.hypot(ve[:, 0], ve[:, 1]) > cfg.road.heading_min_speed_mps
+            head = np.where(fast & kept, np.degrees(np.arctan2(ve[:, 0], ve[:, 1])) % 360.0, np.nan)
+        return np.broadcast_to(head[None, :], (p, v)), vel
+
+    def _road(self, mean, cov, head, vel):
+        """The road measurement of every particle's member positions ``mean[P, V, 6]`` with
+        their EKF covariances ``cov[P, V, 6, 6]``."""
+        v = mean.shape[1]
+        cxy = cov[:, :, [IX, IY]][:, :, :, [IX, IY]]
+        return road_measurement(self.lane_map, mean[:, :, IX], mean[:, :, IY], cxy, heading_deg=head, vel_mps=vel,
+                                group=np.arange(v)[None, :], **road_settings(self.config))
+
+    def _oneway(self, meas) -> np.ndarray:
+        """``[V]`` members matched to a one-way street under every particle (one direction to match)."""
+        one = np.asarray(self.lane_map.oneway, bool) if hasattr(self.lane_map, "oneway") else None
+        if meas.lane is None or one is None:
+            return np.zeros(meas.log_lik.shape[1], bool)
+        lane = np.asarray(meas.lane)
+        return np.where(lane >= 0, one[np.maximum(lane, 0)], False).all(axis=0)
+
+    def _estimate(self, mean, cov):
+        """``(xy [V, 2], cov_xy [V, 2, 2], bias [S])``: the weighted means and the positions'
+        covariance (the particles' spread plus their EKFs' mean covariance)."""
         w = np.exp(self.log_w)
         pos = mean[:, :, [IX, IY]]
         xy = np.einsum("p,pvk->vk", w, pos)
         dev = pos - xy[None]
         cov_xy = np.einsum("p,pvi,pvj->vij", w, dev, dev) + np.einsum("p,pvij->vij", w, cov[:, :, [IX, IY]][:, :, :, [IX, IY]])
-        bias = w @ self.bias_m
+        return xy, cov_xy, w @ self.bias_m
 
-        # resample
-        resampled = ess < cfg.resample_ess_fraction * p
-        if resampled:
-            idx = draw_ancestors(self.log_w[None], self.rng)[0]
-            self.bias_m = self.bias_m[idx]
-            self.mean = self.mean[idx]
-            self.cov = self.cov[idx]
-            self.log_w = np.full(p, -np.log(p))
-        return ExactStep(xy, bias, ess, bool(resampled), cov_xy)
+    def _resample_if_needed(self) -> bool:
+        """Systematic resampling when ESS < threshold; the EKF states and stored road likelihoods follow."""
+        p = self.n_particles
+        if effective_sample_size(self.log_w) >= self.config.resample_ess_fraction * p:
+            return False
+        idx = draw_ancestors(self.log_w[None], self.rng)[0]
+        self._take(idx)
+        self.log_w = np.full(p, -np.log(p))
+        return True
+
+    def _take(self, idx: np.ndarray) -> None:
+        self.bias_m, self.mean, self.cov, self.log_z = self.bias_m[idx], self.mean[idx], self.cov[idx], self.log_z[idx]
+
+    # -- recovery (the fast filter's moves, :mod:`.rbpf.recovery`) -----------------------
+    def _move(self, fix, rows, sat_ecef_m, sig_all, ambiguous, head, vel) -> None:
+        """The Metropolis-Hastings move of :meth:`.rbpf.Recovery.move` when every member
+        of this update stands still with its direction unknown (``ambiguous[V]``): target
+        ``N(C; 0, diag(prior_sigma^2)) prod_i L_i(C)``, ``L_i`` member i's road likelihood
+        of its stored (unconditioned) EKF; proposal ``C' = C + G+ d`` (the same steps and
+        draws); under ``C'`` each member's EKF mean moves by its bias-to-state map (as
+        :meth:`import_particles`). Accepted particles take ``C'``, the moved means and
+        their likelihoods (the next ratio's denominators)."""
+        cfg = self.config
+        v, s, p = len(rows), len(self.prn), self.n_particles
+        if cfg.recovery.fraction <= 0 or s == 0 or not np.all(ambiguous):
+            return
+        ginv = self._map_inverse(fix, rows)
+        z, u_kind, u_pick, u, u_acc = move_draws(self.rng, 1, p)
+        d = proposal_steps(cfg, self.lane_map, np.asarray(fix.xy_m, float)[rows], np.zeros(1, int), z, u_kind, u_pick)
+        cur = self.bias_m
+        prop = cur + d[0] @ ginv.T  # [P, S]
+        m_map = bias_state_maps(self.frame, self._member_xy(v), sat_ecef_m, sig_all[:v])
+        moved = shifted_means(self.mean[:, :v], m_map, prop - cur)
+        meas = self._road(moved, self.cov[:, :v], head, vel)
+        log_ratio = prior_log_ratio(prop, cur, self._prior) + (meas.log_lik - self.log_z[:, :v]).sum(axis=1)
+        take, acc = move_accepted(cfg.recovery.fraction, u[0], u_acc[0], log_ratio)
+        self.bias_m = np.where(acc[:, None], prop, cur)
+        self.mean[:, :v] = np.where(acc[:, None, None], moved, self.mean[:, :v])
+        self.log_z[:, :v] = np.where(acc[:, None], meas.log_lik, self.log_z[:, :v])
+        self.recovery.moves += int(take.sum())
+        self.recovery.accepted += int(acc.sum())
+
+    def _inject(self, fix, rows, sat_ecef_m, sig_all, fit: float) -> None:
+        """The burst of :meth:`.rbpf.Recovery.inject` when the fit collapsed for
+        ``recovery.updates`` updates: the lowest-weight ``burst_fraction`` of the particles
+        become ``C_a + G+ d`` (ancestors ``a`` systematic by weight, ``d ~ N(0,
+        burst_sigma_m^2 I_2)``), with the jump model's importance weight; they take their
+        ancestors' EKFs shifted by each member's bias-to-state map, and their stored
+        likelihoods."""
+        cfg = self.config
+        p, s = self.n_particles, len(self.prn)
+        burst = self.recovery.bursting(1, np.zeros(1, int), np.array([fit]))
+        m = int(round(cfg.recovery.burst_fraction * p))
+        if not burst[0] or m == 0 or s == 0:
+            return
+        ginv = self._map_inverse(fix, rows)
+        u = self.rng.random(1)
+        d = self.rng.standard_normal((m, 2))
+        lw = self.log_w
+        slots = np.argsort(lw, kind="stable")[:m]  # the lowest weights
+        anc = systematic_draws(lw[None], np.array([m]), u)
+        shift = (d * cfg.recovery.burst_sigma_m) @ ginv.T  # [m, S]
+        m_map = bias_state_maps(self.frame, self._member_xy(len(self.members)), sat_ecef_m, sig_all)
+        self.bias_m[slots] = self.bias_m[anc] + shift
+        self.mean[slots] = shifted_means(self.mean[anc], m_map, shift)
+        self.cov[slots], self.log_z[slots] = self.cov[anc], self.log_z[anc]
+        log_iw = jump_log_weight(cfg.recovery.jump_probability, m / p)
+        self.log_w = self.log_w.copy()
+        self.log_w[slots] = logsumexp(lw) - np.log(p) + log_iw
+        self.log_w = normalise_log_weights(self.log_w)
+
+    def _map_inverse(self, fix, rows) -> np.ndarray:
+        """``[S, 2]`` the minimum-norm inverse of the members' mean bias-to-position map (at their fixes)."""
+        v = len(rows)
+        return mean_map_inverse(fix, np.zeros(v, int), np.asarray(rows, int), 1, len(self.prn), np.zeros(1, int))[0]
+
+    def _member_xy(self, n: int) -> np.ndarray:
+        """``[n, 2]`` the first ``n`` stored members' weighted-mean EKF positions (where their maps are taken)."""
+        return np.einsum("p,pvk->vk", np.exp(self.log_w), self.mean[:, :n][:, :, [IX, IY]])
+
+
+def bias_state_maps(frame, xy_m: np.ndarray, sat_ecef_m: np.ndarray, sigma_m=None) -> np.ndarray:
+    """``[M, 3, S]`` the bias-to-state maps (x, y and clock rows of the WLS map) of
+    receivers at ``xy_m[M, 2]`` (on the ground), ``sigma_m[M, S]`` their pseudo-range
+    sigmas (default 1 m): how much a constant bias moves each one's EKF in steady state."""
+    v = xy_m.shape[0]
+    sat = broadcast_satellites(sat_ecef_m, v)
+    _rho, _u, hxy, _b, _lon, _lat, _ = receiver_geometry(frame, xy_m[:, 0], xy_m[:, 1],
+                                                         np.full(v, frame.ground_height_m), sat)
+    sig = np.broadcast_to(np.asarray(1.0 if sigma_m is None else sigma_m, float), hxy.shape[:2])
+    return np.nan_to_num(bias_to_state_map(hxy, sig, np.ones(hxy.shape[:2], bool)))
+
+
+def shifted_means(mean: np.ndarray, m_map: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """EKF means ``mean[P, M, 6]`` after the particles' common errors changed by
+    ``delta[P, S]``: x, y and clock move by ``-m_map[M, 3, S] @ delta`` (a copy)."""
+    shift = np.einsum("vks,ps->pvk", m_map, delta)  # [P, M, 3]
+    out = np.array(mean, float, copy=True)
+    out[:, :, IX] -= shift[..., 0]
+    out[:, :, IY] -= shift[..., 1]
+    out[:, :, IB] -= shift[..., 2]
+    return out
+
+
+def _conditioned(mean: np.ndarray, cov: np.ndarray, meas) -> tuple[np.ndarray, np.ndarray]:
+    """Each EKF ``mean[P, V, 6]``, ``cov[P, V, 6, 6]`` conditioned on being inside its lane:
+    the state of a lateral offset, ``h = n`` on (x, y); ``mean += P h (m - d)/s^2`` (the
+    position shift), ``P += P h h^T P (ratio - 1)/s^2``."""
+    h = np.zeros(mean.shape)
+    h[..., IX], h[..., IY] = meas.normal[..., 0], meas.normal[..., 1]
+    ph = np.einsum("pvij,pvj->pvi", cov, h)  # [P, V, 6]
+    out_mean = mean + ph * meas.gain_per_m[..., None]
+    coef = (meas.var_ratio - 1.0) / meas.sigma_m**2
+    out_cov = cov + np.einsum("pvi,pvj->pvij", ph, ph) * coef[..., None, None]
+    return out_mean, 0.5 * (out_cov + np.swapaxes(out_cov, -1, -2))

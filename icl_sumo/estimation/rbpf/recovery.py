@@ -83,51 +83,23 @@ class Recovery:
         starts = np.flatnonzero(np.r_[True, pf_s[1:] != pf_s[:-1]])
         rows = pf_s[starts]  # [R] in the update's order
         local = np.repeat(np.arange(rows.size), np.diff(np.r_[starts, sel.size]))
-        ginv = _mean_map_inverse(fix, pf, pv, f, s, rows)  # [R, S, 2]
+        ginv = mean_map_inverse(fix, pf, pv, f, s, rows)  # [R, S, 2]
         # the draws by filter row (ascending), whatever the update's order of the filters
         by_row = np.argsort(np.argsort(rows, kind="stable"), kind="stable")
-        z = rng.standard_normal((rows.size, p, 2))[by_row]
-        u_kind, u_pick, u = (rng.random((rows.size, p))[by_row] for _ in range(3))
-        u_acc = rng.random((rows.size, p))[by_row]
-        d = self._steps(lane_map, fix, pv_s, starts, z, u_kind, u_pick)
+        z, u_kind, u_pick, u, u_acc = move_draws(rng, rows.size, p, by_row)
+        d = proposal_steps(cfg, lane_map, np.asarray(fix.xy_m, float)[pv_s], starts, z, u_kind, u_pick)
         cur = state.bias_m[rows]  # [R, P, S]
         prop = cur + np.einsum("rpi,rsi->rps", d, ginv)
-        sig2 = np.square(np.broadcast_to(state.prior_sigma_m, (s,)))
-        log_prior = -0.5 * ((prop * prop - cur * cur) / sig2).sum(axis=-1)  # [R, P]
         gc = pair_shift(prop, local, pv_s, fix)  # [K_s, P, 2]
         meas = measure_road(cfg, lane_map, pv_s, fix, gc, np.asarray(st.mu[sel], float), st.cov[sel])
         old = np.asarray(st.log_z[sel], float)
-        log_ratio = log_prior + np.add.reduceat(meas.log_lik - old, starts, axis=0)
-        take = (u < cfg.recovery.fraction) if cfg.recovery.fraction < 1.0 else np.ones((rows.size, p), bool)
-        acc = take & (np.log(u_acc) < log_ratio)
+        log_ratio = prior_log_ratio(prop, cur, state.prior_sigma_m) + np.add.reduceat(meas.log_lik - old, starts, axis=0)
+        take, acc = move_accepted(cfg.recovery.fraction, u, u_acc, log_ratio)
         state.bias_m[rows] = np.where(acc[..., None], prop, cur)
         st.log_z[sel] = np.where(acc[local], meas.log_lik, old).astype(st.log_z.dtype)
         self.moves += int(take.sum())
         self.accepted += int(acc.sum())
         return rows
-
-    def _steps(self, lane_map, fix: FixInput, pv_s, starts, z, u_kind, u_pick) -> np.ndarray:
-        """``[R, P, 2]`` the proposal's position-domain steps of filters with members
-        ``pv_s`` (grouped from ``starts[R]``): half of them ``sigma_m`` Gaussian, half a
-        jump by one lane width across the lane of one of the filter's members (picked at
-        random, each sign alike) plus a tenth of that Gaussian -- the moves between lane
-        modes that a plain Gaussian step makes rarely. Each part is symmetric (a step and
-        its opposite alike likely) and its lanes are those at the members' own fixes, not
-        at the particle moved, so the proposal is symmetric and the acceptance is the
-        target's ratio."""
-        sigma = self.config.recovery.sigma_m
-        d = z * sigma
-        q = lane_map.nearest(np.asarray(fix.xy_m, float)[pv_s, 0], np.asarray(fix.xy_m, float)[pv_s, 1],
-                             max_dist_m=self.config.road.match_max_dist_m)
-        lane = np.asarray(q.lane)
-        h = np.radians(np.nan_to_num(np.asarray(q.heading_deg, float)))
-        jump = np.where((lane >= 0)[:, None], np.stack([-np.cos(h), np.sin(h)], -1)
-                        * np.nan_to_num(np.asarray(q.width_m, float))[:, None], 0.0)  # [K_s, 2] one lane across
-        n_r = np.diff(np.r_[starts, len(pv_s)])
-        pick = starts[:, None] + np.minimum((u_pick * n_r[:, None]).astype(int), n_r[:, None] - 1)  # [R, P]
-        sign = np.where(u_kind < 0.25, -1.0, 1.0)  # u_kind < 0.5: a jump, either way
-        lanes_jump = sign[..., None] * jump[pick] + 0.1 * d
-        return np.where((u_kind < 0.5)[..., None], lanes_jump, d)
 
     def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
                ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -153,14 +125,14 @@ class Recovery:
         pf = np.asarray(pair_filter, int)
         f, p, s = state.n_filters, state.n_particles, len(state.prn)
         rows = np.unique(pf)
-        burst = self._bursting(f, rows, fit)
+        burst = self.bursting(f, rows, fit)
         m = np.zeros(f, dtype=int)
         m[burst] = int(round(cfg.recovery.burst_fraction * p))
         todo = np.flatnonzero(m > 0)
         if todo.size == 0 or s == 0:
             return burst
         pv = np.asarray(pair_vehicle, int)
-        ginv = _mean_map_inverse(fix, pf, pv, f, s, todo)  # [T, S, 2]
+        ginv = mean_map_inverse(fix, pf, pv, f, s, todo)  # [T, S, 2]
         # draws: one uniform per filter (ancestors), then the shifts [sum m, 2]
         u = rng.random(todo.size)
         d = rng.standard_normal((int(m[todo].sum()), 2))
@@ -177,7 +149,7 @@ class Recovery:
         state.bias_m[rows_of, slots] = state.bias_m[rows_of, anc] + shift
         b = n_t / p  # [T] the share redrawn
         lam = cfg.recovery.jump_probability
-        log_iw = np.log(lam) + np.log1p(-b) - np.log1p(-lam) - np.log(b)  # the jump's importance weight
+        log_iw = jump_log_weight(lam, b)  # the jump's importance weight
         state.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(p) + log_iw)[t_of]
         # the new particles take their ancestors' member states: [T, max m] slots and
         # ancestors per filter, padded with the filter's last pair (a repeated assignment
@@ -189,7 +161,7 @@ class Recovery:
         state.log_w[todo] = normalise_log_weights(state.log_w[todo])
         return burst
 
-    def _bursting(self, f: int, rows: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    def bursting(self, f: int, rows: np.ndarray, fit: np.ndarray) -> np.ndarray:
         """Count the updates of collapsed fit of filters ``rows`` (the others: reset);
         returns the mask ``[F]`` of the filters that burst now (their count reset)."""
         cfg = self.config
@@ -204,7 +176,7 @@ class Recovery:
         return burst
 
 
-def _mean_map_inverse(fix: FixInput, pf, pv, f: int, s: int, todo: np.ndarray) -> np.ndarray:
+def mean_map_inverse(fix: FixInput, pf, pv, f: int, s: int, todo: np.ndarray) -> np.ndarray:
     """``[T, S, 2]`` the minimum-norm inverse of the members' mean bias-to-position map of
     filters ``todo[T]`` (pairs ``(pf[K], pv[K])``)."""
     g = np.nan_to_num(np.asarray(fix.bias_to_xy, float))[pv]  # [K, 2, S]
@@ -213,3 +185,62 @@ def _mean_map_inverse(fix: FixInput, pf, pv, f: int, s: int, todo: np.ndarray) -
     gbar = gsum[todo] / np.bincount(pf, minlength=f)[todo][:, None, None]
     ggt = gbar @ np.swapaxes(gbar, 1, 2) + 1e-9 * np.eye(2)
     return np.swapaxes(gbar, 1, 2) @ np.linalg.inv(ggt)
+
+
+# -- the moves' maths, shared with the exact reference (:mod:`..rbpf_exact`) -------------------
+def move_draws(rng: np.random.Generator, n_rows: int, p: int, by_row=None):
+    """The random numbers of a Metropolis-Hastings move of ``n_rows`` filters of ``p``
+    particles, drawn in one fixed order (the Gaussian steps ``z[R, P, 2]``, then the
+    uniforms ``u_kind, u_pick, u, u_acc``, ``[R, P]`` each); ``by_row[R]`` reorders them
+    from the filters' row order to the caller's (None: as drawn)."""
+    idx = slice(None) if by_row is None else by_row
+    z = rng.standard_normal((n_rows, p, 2))[idx]
+    u_kind, u_pick, u = (rng.random((n_rows, p))[idx] for _ in range(3))
+    u_acc = rng.random((n_rows, p))[idx]
+    return z, u_kind, u_pick, u, u_acc
+
+
+def proposal_steps(config, lane_map, member_xy_m, starts, z, u_kind, u_pick) -> np.ndarray:
+    """``[R, P, 2]`` the proposal's position-domain steps of filters whose members stand
+    at ``member_xy_m[K_s, 2]`` (their fixes; grouped from ``starts[R]``): half of them
+    ``recovery.sigma_m`` Gaussian, half a jump by one lane width across the lane of one of
+    the filter's members (picked at random, each sign alike) plus a tenth of that Gaussian
+    -- the moves between lane modes that a plain Gaussian step makes rarely. Each part is
+    symmetric (a step and its opposite alike likely) and its lanes are those at the
+    members' own fixes, not at the particle moved, so the proposal is symmetric and the
+    acceptance is the target's ratio."""
+    sigma = config.recovery.sigma_m
+    d = z * sigma
+    xy = np.asarray(member_xy_m, float)
+    q = lane_map.nearest(xy[:, 0], xy[:, 1], max_dist_m=config.road.match_max_dist_m)
+    lane = np.asarray(q.lane)
+    h = np.radians(np.nan_to_num(np.asarray(q.heading_deg, float)))
+    jump = np.where((lane >= 0)[:, None], np.stack([-np.cos(h), np.sin(h)], -1)
+                    * np.nan_to_num(np.asarray(q.width_m, float))[:, None], 0.0)  # [K_s, 2] one lane across
+    n_r = np.diff(np.r_[starts, len(xy)])
+    pick = starts[:, None] + np.minimum((u_pick * n_r[:, None]).astype(int), n_r[:, None] - 1)  # [R, P]
+    sign = np.where(u_kind < 0.25, -1.0, 1.0)  # u_kind < 0.5: a jump, either way
+    lanes_jump = sign[..., None] * jump[pick] + 0.1 * d
+    return np.where((u_kind < 0.5)[..., None], lanes_jump, d)
+
+
+def prior_log_ratio(prop: np.ndarray, cur: np.ndarray, prior_sigma_m) -> np.ndarray:
+    """``[..., P]`` ``log N(C'; 0, diag(prior_sigma^2)) - log N(C; 0, ...)`` of proposed
+    and current particles ``prop, cur [..., P, S]`` (the move's target's prior part)."""
+    sig2 = np.square(np.broadcast_to(prior_sigma_m, (prop.shape[-1],)))
+    return -0.5 * ((prop * prop - cur * cur) / sig2).sum(axis=-1)
+
+
+def move_accepted(fraction: float, u: np.ndarray, u_acc: np.ndarray, log_ratio: np.ndarray):
+    """``(take, acc)`` the particles that propose a move (``fraction`` of them, by ``u``)
+    and those whose proposal is accepted (``log u_acc < log_ratio``, the target's ratio)."""
+    take = (u < fraction) if fraction < 1.0 else np.ones(np.shape(u), bool)
+    return take, take & (np.log(u_acc) < log_ratio)
+
+
+def jump_log_weight(jump_probability: float, share) -> np.ndarray:
+    """The log importance weight of a burst's particle relative to a kept one: ``lambda (1
+    - b) / ((1 - lambda) b)`` (``b = share`` of the particles redrawn from the jump model,
+    ``lambda`` its prior probability at an update; :meth:`Recovery.inject`)."""
+    lam, b = jump_probability, np.asarray(share, float)
+    return np.log(lam) + np.log1p(-b) - np.log1p(-lam) - np.log(b)
