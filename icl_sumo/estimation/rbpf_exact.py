@@ -6,19 +6,33 @@ over the common pseudo-range errors, and for every particle ``p`` and member veh
 the particle, ``pr_i - C_p``. All ``P * V`` EKFs are one batch of pseudo-receivers for
 :func:`icl_sumo.gnss.solution.kf_predict` / :func:`~icl_sumo.gnss.solution.kf_update`.
 
-Per step: predict (random walk of ``C``, EKF prediction), update every EKF, log-weight +=
-innovation log-likelihood (if ``use_residual``) + road log-likelihood of the EKF's
-posterior position (if ``use_road``), normalise, estimate, resample (systematic) when ESS
-< threshold; the EKF states follow their particles' ancestors. The EKFs predict with a
-motion model (:mod:`icl_sumo.gnss.motion`; the receivers' constant velocity by default).
+Per step: predict (the common errors' Gauss-Markov or random-walk prediction,
+:func:`~icl_sumo.estimation.rbpf.predict_bias`, with the per-satellite 1-sigma and
+correlation time of the budget; the EKFs' motion model), update every member's EKF,
+log-weight += innovation log-likelihood (if ``use_residual``) + road log-likelihood of the
+EKF's posterior position with its covariance (:func:`~icl_sumo.estimation.mapmatch.road_measurement`,
+the lateral model of ``road_settings``), normalise, estimate, resample (systematic) when
+ESS < threshold; the EKF states follow their particles' ancestors. With road conditioning
+(the default) each EKF is then conditioned on being inside its lane, as the fast filter
+conditions its fix-error state, except for a member standing still
+(:func:`~icl_sumo.estimation.rbpf.pairs.standing_members` at its fix): it enters in ratio
+form, ``log L_now - log L_last`` per particle (its likelihood at its last update stored per
+particle and member), and its EKF is kept unconditioned while it stands. After
+resampling, recovery (:mod:`icl_sumo.estimation.rbpf.recovery`'s moves, the same maths and
+draws): the Metropolis-Hastings move when every member stands with its direction unknown,
+a change of ``C`` shifting each member's EKF mean by its bias-to-state map, and the
+importance-weighted bursts of a filter whose fit collapsed. The EKFs predict with a motion
+model (:mod:`icl_sumo.gnss.motion`; the receivers' constant velocity by default).
 
 On its first step the filter draws its particles from the prior times the first epoch's
 pseudo-range residual likelihood (:func:`~icl_sumo.estimation.rbpf.condition_prior`, the
-same start as the fast filter). A vehicle joining the filter starts, for every particle, from the WLS fix of ``pr - C_p``
-(as a receiver starts from its first fix; no EKF update that epoch); a vehicle not passed
-in a step leaves the filter. Random numbers are drawn in the same order and shapes as a
-one-filter :class:`icl_sumo.estimation.rbpf.FastRbpfBank`, so the two filters see the same
-prior, random walk and resampling uniforms.
+same start as the fast filter). A vehicle joining the filter starts, for every particle,
+from the WLS fix of ``pr - C_p`` (as a receiver starts from its first fix; no EKF update
+that epoch); a vehicle not passed in a step keeps its EKFs for ``road.state_memory_s`` and
+resumes them, predicted over its gap, when it returns (then it leaves the filter). Random
+numbers are drawn in the same order and shapes as a one-filter
+:class:`icl_sumo.estimation.rbpf.FastRbpfBank`, so the two filters see the same prior,
+prediction, resampling and recovery uniforms.
 
 It is slow (``P * V`` EKFs with ``S x S`` innovation matrices per step): it exists to
 check the fast filter and for the benchmark.

@@ -85,7 +85,7 @@ def test_fast_and_exact_agree_under_fusion(grid_lane_map):
     print(errs)
     raw = errs["fast"]["raw"]
     assert errs["exact"]["icl:max_degree"] < 0.4 * raw and errs["fast"]["icl:max_degree"] < 0.4 * raw
-    assert abs(errs["exact"]["icl:max_degree"] - errs["fast"]["icl:max_degree"]) < 0.6
+    assert abs(errs["exact"]["icl:max_degree"] - errs["fast"]["icl:max_degree"]) < 0.2  # measured: 0.44 / 0.57 m
 
 
 def test_bank_fusion_draws_from_the_sources_before_the_update(grid_lane_map):

@@ -157,9 +157,9 @@ def test_runner_exact_kind_matches_fast_accuracy(grid_lane_map, town):
     raw = errs["fast"]["raw"]
     for m in ("centralized", "decentralized"):
         assert errs["exact"][m] < 0.6 * raw and errs["fast"][m] < 0.6 * raw
-        # same size, not the same value: the exact filter also weighs every EKF innovation
-        # (the information the fast filter's optional residual likelihood adds; off by default)
-        assert abs(errs["exact"][m] - errs["fast"][m]) < 0.75
+        # same size, not the same value (two models of the fix error; measured: centralized
+        # 0.44 / 0.56 m, decentralized 0.48 / 0.72 m)
+        assert abs(errs["exact"][m] - errs["fast"][m]) < 0.35
 
 
 def test_icl_and_centralized_particle_counts_of_their_own(grid_lane_map, town):
