@@ -9,8 +9,8 @@ On the defaults (every default feature: the Gauss-Markov prediction, the lane-ke
 lateral model, road conditioning, the ratio form for standing members, the state memory
 and recovery; the synthetic receivers' fix-error model), four cars on a synthetic
 crossroad, seeds 1-5, 300 epochs (measured when these tolerances were set): standing
-still, RMSE fast - exact +0.003, -0.083, -0.034, -0.010, +0.092 m (RMSE 0.7-2.6 m),
-coverage95 within 0.023; moving at 5 m/s, +0.059, +0.020, +0.011, +0.039, +0.018 m (RMSE
+still, RMSE fast - exact +0.002, -0.083, -0.034, -0.011, +0.092 m (RMSE 0.7-2.6 m),
+coverage95 within 0.023; moving at 5 m/s, -0.059, +0.020, +0.012, +0.039, +0.018 m (RMSE
 0.34-0.51 m), coverage95 within 0.016. The two are two models of the fix error, not one
 computation: the exact filter runs each member's EKF on the corrected pseudo-ranges, the
 fast one takes the member's own fix and a 2-D fix-error state with the fix's covariance.
