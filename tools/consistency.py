@@ -75,9 +75,9 @@ def cells(out: Path, cases: list[str], seeds: list[int]) -> pd.DataFrame:
     df = pd.DataFrame(rows)
     if df.empty:
         return df
-    raw = df[df.mechanism == "raw"].set_index(["case", "seed", "row"])[["rmse_m", "p95_m"]]
-    j = df.join(raw, on=["case", "seed", "row"], rsuffix="_raw")
-    df["worse_than_raw"] = (j.mechanism != "raw") & ((j.rmse_m > j.rmse_m_raw) | (j.p95_m > j.p95_m_raw))
+    raw = df[df.mechanism == "raw"][["case", "seed", "row", "rmse_m", "p95_m"]]
+    j = df.merge(raw, on=["case", "seed", "row"], how="left", suffixes=("", "_raw"))
+    df["worse_than_raw"] = ((j.mechanism != "raw") & ((j.rmse_m > j.rmse_m_raw) | (j.p95_m > j.p95_m_raw))).to_numpy()
     return df
 
 
@@ -88,11 +88,15 @@ def table(df: pd.DataFrame, other: pd.DataFrame | None = None) -> str:
                      coverage95=("coverage95", "mean"), nees_median=("nees_median", "median"),
                      worse=("worse_than_raw", "sum"))
 
+    if other is not None and not other.empty:  # the (case, seed) pairs both have
+        both = df[["case", "seed"]].drop_duplicates().merge(other[["case", "seed"]].drop_duplicates())
+        df = df.merge(both)
+        other = other.merge(both)
     a = agg(df)
     cols = ["seeds", "rmse_m", "p95_m", "coverage95", "nees_median", "worse"]
     if other is not None and not other.empty:
-        b = agg(other)
-        a = a.join(b, rsuffix="_before", how="left")
+        b = agg(other).add_suffix("_before")
+        a = a.join(b, how="left")
         cols = [c for pair in zip(["seeds_before"] + [c + "_before" for c in cols[1:]], cols) for c in pair]
     lines = ["| case | row | mechanism | " + " | ".join(cols) + " |", "|" + "---|" * (3 + len(cols))]
     for (case, row, mech), r in a.iterrows():
@@ -105,6 +109,8 @@ def table(df: pd.DataFrame, other: pd.DataFrame | None = None) -> str:
     n_cells = int((df.mechanism != "raw").sum())
     lines.append("")
     lines.append(f"cells (case, row, mechanism, seed) worse than raw (RMSE or p95): {n_worse} of {n_cells}")
+    for _, r in df[df.worse_than_raw].iterrows():
+        lines.append(f"- {r.case} seed {r.seed} {r.row} {r.mechanism}: RMSE {r.rmse_m:.2f} m, p95 {r.p95_m:.2f} m")
     if other is not None and not other.empty:
         lines.append(f"before: {int(other.worse_than_raw.sum())} of {int((other.mechanism != 'raw').sum())}")
     return "\n".join(lines)
