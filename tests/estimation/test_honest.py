@@ -199,14 +199,14 @@ def _standing_crossroad(lane_map, seed):
 @pytest.mark.slow
 def test_the_lock_in_seed_is_honest_now(grid_lane_map):
     """Seed 3 of the lock-in study: the old filter settles on the opposite-lane mode with a
-    posterior 0.5 m wide (NEES ~40). Conditioning on the road and redrawing a few particles
-    every update keep the other modes alive: the posterior says how little it knows."""
+    posterior 0.5 m wide (NEES ~40). Conditioning on the road and the Metropolis-Hastings
+    move keep the other modes alive: the posterior says how little it knows."""
     sc, fixes = _standing_crossroad(grid_lane_map, 3)
     nees = {}
-    for label, extra in (("now", {}), ("old", dict(road=RoadConfig(conditioning=False),
+    for label, extra in (("now", {}), ("old", dict(road=RoadConfig(conditioning=False, lateral_model="uniform"),
                                                  recovery=RecoveryConfig(fraction=0.0, burst_fraction=0.0),
-                                                 random_walk_sigma_mps=0.3,
-                                                 bias_tau_s=60.0, fix_cov_scale=1.0))):
+                                                 dynamics="random_walk", random_walk_sigma_mps=0.3,
+                                                 bias_tau_s=60.0, fix_cov_scale=1.0, prior="fixed"))):
         cfg = estimation_config(mechanisms=("raw", "centralized"), **extra)
         _, out = _run(grid_lane_map, sc, fixes, cfg, seed=3)
         nees[label] = float(np.mean([_nees(sc, k, st.by_mechanism["centralized"]).mean() for k, st in enumerate(out)
@@ -304,3 +304,38 @@ def test_a_car_that_leaves_the_map_does_not_drag_its_filter(grid_lane_map, seed)
     assert np.quantile(err["decentralized"][away], 0.95) <= np.quantile(err["raw"][away], 0.95) + 0.3
     rmse = {m: np.sqrt(np.mean(e[50:] ** 2)) for m, e in err.items()}
     assert rmse["decentralized"] <= 1.1 * rmse["raw"]
+
+
+@pytest.mark.slow
+def test_the_ellipses_of_moving_and_standing_cars_hold_what_they_say(grid_lane_map):
+    """Six synthetic cars on the grid's crossing two-way streets, four driving and two
+    standing, for 60 s; common errors drawn from the filters' prior (3 m per satellite),
+    receivers with 0.5 m of code noise correlated over 10 s (multipath), and the filters
+    told that receiver model: a fix error decorrelating in 10 s with 2.7 times the variance
+    its EKF reports (measured on these receivers with the common errors off: 2.56 and 2.85
+    on seeds 1 and 2, the median NEES over 1.39). Pooled over three seeds (three draws of
+    the common errors), the centralized and decentralized 95 % ellipses hold the truth
+    0.90-0.99 of the time, moving and standing cars alike, and the median NEES is near its
+    honest 1.39 (measured: 0.97-0.98, median NEES 1.04-1.07; with the receiver model left
+    at the white-noise one of the other synthetic tests, fix_cov_scale = 1, 0.69-0.80)."""
+    from icl_sumo.report.summary import NEES_95
+
+    ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
+    nees = {"centralized": [], "decentralized": []}
+    for seed in (1, 2, 3):
+        bias = 3.0 * np.random.default_rng([seed, 7]).standard_normal(8)
+        sc = make_scenario(grid_lane_map, np.r_[ew[[0, 3, 5]], ns[[1, 4, 6]]],
+                           speeds_mps=np.array([8.0, 0.0, 6.0, 7.0, 0.0, 5.0]), n_epochs=600, bias_m=bias,
+                           noise_sigma_m=0.5, noise_tau_s=10.0, seed=seed)
+        cfg = estimation_config(mechanisms=("raw", "centralized", "decentralized"), prior_sigma_m=3.0,
+                                fix_error_tau_s=10.0, fix_cov_scale=2.7)
+        _, out = _run(grid_lane_map, sc, receiver_fixes(sc), cfg, seed=seed, channel=lossless(1000.0))
+        for m in nees:
+            nees[m] += [_nees(sc, k, st.by_mechanism[m]) for k, st in enumerate(out) if k >= 100]
+    for m, v in nees.items():
+        v = np.array(v)  # [epochs, cars]
+        cover = {name: float(np.mean(v[:, cars] <= NEES_95)) for name, cars in (("moving", [0, 2, 3, 5]),
+                                                                              ("standing", [1, 4]))}
+        print(m, cover, "median NEES", np.median(v))
+        assert all(0.90 <= c <= 0.99 for c in cover.values()), (m, cover)
+        assert 0.6 < np.median(v) < 2.0
