@@ -211,7 +211,7 @@ class EstimationConfig:
     # elevation, a troposphere term; gnss.errors.common_sigma_m), which follows the time of
     # day, the elevation and gnss.common_scale: 2.9 m RMS per satellite at 07:30 local
     # time, 4.6 m at noon in this model; with it, the correlation time of that budget
-    # (gnss.errors.common_tau_s: 1,800-2,700 s with the defaults) for the Gauss-Markov
+    # (gnss.errors.common_tau_s: 1,800-2,900 s with the defaults) for the Gauss-Markov
     # prediction. What a receiver knows, not the simulation's draws. "fixed" (the paper's
     # form): prior_sigma_m and common_tau_s for every satellite.
     prior: str = param(

@@ -105,10 +105,10 @@ def common_tau_s(cfg: GnssConfig, el_deg, klobuchar_m) -> np.ndarray:
     as the sum of its parts, ``tau = sum_k sigma_k^2 / sum_k (sigma_k^2 / tau_k)`` over
     the clock and orbit (``sat_clock_orbit_tau_s``), ionosphere (``iono_tau_s``) and
     troposphere (``tropo_tau_s``) terms (each part's increments over ``dt << tau_k`` have
-    the variance ``2 sigma_k^2 dt / tau_k``). With the defaults: about 1,800-2,700 s, the
+    the variance ``2 sigma_k^2 dt / tau_k``). With the defaults: about 1,800-2,900 s, the
     ionosphere's 30 min where its residual dominates (daytime), towards the clock's 2 h
     where it does not. ``el_deg[S]``, ``klobuchar_m[S]``; the budget's figures, not the
-    simulation's draws. A zero budget (``zero_noise``) gives the clock's time."""
+    simulation's draws (``zero_noise`` zeroes the budget's 1-sigma, not this time)."""
     iono2 = np.square(cfg.iono_residual_fraction * np.asarray(klobuchar_m, float))
     trop2 = np.square(cfg.tropo_zenith_sigma_m * tropo_mapping(el_deg))
     clk2 = np.full(np.shape(iono2), cfg.sat_clock_orbit_sigma_m**2)

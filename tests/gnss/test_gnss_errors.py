@@ -88,3 +88,23 @@ def test_seeded_draws_repeat_and_a_risen_satellite_starts_afresh():
     assert abs(again[1] - first[1]) < 0.1 and abs(again[0] - first[0]) > 1e-3
     zero = CommonErrorModel(GnssConfig(zero_noise=True), np.random.default_rng(1))
     assert np.all(zero.step(0.0, PRN, EL, AZ, 1.2e9, 42.3, -83.7) == 0.0)
+
+
+def test_the_budget_s_correlation_time_is_the_one_process_with_its_variance_and_increments():
+    """``common_tau_s``: per satellite the Gauss-Markov correlation time whose process has
+    the budget's variance and the same variance of short increments as the sum of its parts
+    (clock/orbit 2 h, ionosphere 30 min, troposphere 1 h); between the parts' times, near the
+    ionosphere's where its residual dominates."""
+    from icl_sumo.gnss.errors import common_tau_s, tropo_mapping
+
+    cfg = GnssConfig()
+    el = np.array([15.0, 45.0, 80.0])
+    klob = np.array([6.0, 3.0, 1.5])
+    tau = common_tau_s(cfg, el, klob)
+    parts = np.stack([np.full(3, cfg.sat_clock_orbit_sigma_m**2), (cfg.iono_residual_fraction * klob) ** 2,
+                      (cfg.tropo_zenith_sigma_m * tropo_mapping(el)) ** 2])
+    taus = np.array([cfg.sat_clock_orbit_tau_s, cfg.iono_tau_s, cfg.tropo_tau_s])[:, None]
+    np.testing.assert_allclose(tau, parts.sum(0) / (parts / taus).sum(0), rtol=1e-12)
+    assert np.all((tau > cfg.iono_tau_s) & (tau < cfg.sat_clock_orbit_tau_s))
+    assert tau[0] < tau[2] < 3000.0  # a large ionosphere pulls it to its 30 min
+    np.testing.assert_allclose(common_tau_s(cfg, el, np.zeros(3)), cfg.sat_clock_orbit_tau_s, rtol=0.06)  # no ionosphere
