@@ -107,4 +107,5 @@ def test_the_budget_s_correlation_time_is_the_one_process_with_its_variance_and_
     np.testing.assert_allclose(tau, parts.sum(0) / (parts / taus).sum(0), rtol=1e-12)
     assert np.all((tau > cfg.iono_tau_s) & (tau < cfg.sat_clock_orbit_tau_s))
     assert tau[0] < tau[2] < 3000.0  # a large ionosphere pulls it to its 30 min
-    np.testing.assert_allclose(common_tau_s(cfg, el, np.zeros(3)), cfg.sat_clock_orbit_tau_s, rtol=0.06)  # no ionosphere
+    no_iono = common_tau_s(cfg, el, np.zeros(3))  # the clock's 2 h, less a low satellite's troposphere
+    assert np.all((no_iono > cfg.tropo_tau_s) & (no_iono <= cfg.sat_clock_orbit_tau_s))
