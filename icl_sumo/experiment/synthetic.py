@@ -243,6 +243,19 @@ def standing_crossroad(lane_map: LaneMap, seed: int, n_epochs: int = 1200) -> Sc
                          bias_m=bias, noise_sigma_m=1.0, seed=seed)
 
 
+#: The receiver tests' sky: eight satellites (elevations and azimuths [deg]) seen from a
+#: point of the network (``SKY_XY_M``, network metres).
+SKY_EL_DEG = (70, 45, 30, 20, 15, 35, 55, 12)
+SKY_AZ_DEG = (0, 60, 130, 200, 260, 310, 170, 90)
+SKY_XY_M = (5000.0, 4000.0)
+
+
+def sky_satellites(frame: GeoFrame, el_deg=SKY_EL_DEG, az_deg=SKY_AZ_DEG, xy_m=SKY_XY_M) -> np.ndarray:
+    """ECEF positions [S, 3] (m) of the receiver tests' sky (or of satellites at ``el_deg``,
+    ``az_deg``) seen from ``xy_m`` (:func:`satellites_at`)."""
+    return satellites_at(el_deg, az_deg, frame, np.asarray(xy_m, float))
+
+
 def satellites_at(el_deg, az_deg, frame: GeoFrame, xy_m, range_m: float = 2.2e7) -> np.ndarray:
     """ECEF positions [S, 3] (m) of satellites at elevations ``el_deg`` [S] and azimuths
     ``az_deg`` [S] seen from the network point ``xy_m`` [2], ``range_m`` away: a synthetic
@@ -271,6 +284,18 @@ def small_bank_state(n_filters: int = 3, p: int = 8, prn=(3, 7, 11), seed: int =
     st.set_satellites(list(prn), None, rng)
     st.set_filters([f"f{i}" for i in range(n_filters)], None, rng)
     return st, rng
+
+
+def small_pair_states(keys, p: int, t_s: float = 0.0, seed: int = 0):
+    """``PairStates`` of members ``keys`` with ``p`` particles: seeded normal ``mu`` and
+    ``log_z``, unit covariances, none standing, all last updated at ``t_s`` (the stages'
+    tests of the stored pairs)."""
+    from icl_sumo.estimation.rbpf import PairStates
+
+    rng = np.random.default_rng(seed)
+    k = len(keys)
+    return PairStates(np.asarray(keys, np.uint64), rng.normal(size=(k, p, 2)), np.tile(np.eye(2), (k, 1, 1)),
+                      rng.normal(size=(k, p)), np.zeros(k, bool), np.full(k, t_s), np.zeros(k, np.uint64))
 
 
 def small_fix_input(v: int = 3, s: int = 3, seed: int = 1, keys=None, vel=None):

@@ -6,23 +6,16 @@ import pytest
 
 from icl_sumo.gnss.config import ReceiverConfig
 from icl_sumo.gnss.receiver import ReceiverBank
-from icl_sumo.experiment.synthetic import satellites_at, true_pseudoranges
+from icl_sumo.experiment.synthetic import SKY_XY_M, sky_satellites, true_pseudoranges
 from icl_sumo.network.geo import GeoFrame
 
 FRAME = GeoFrame.ann_arbor()
-CENTRE_XY = np.array([5000.0, 4000.0])
+CENTRE_XY = np.array(SKY_XY_M)
+SATS = sky_satellites(FRAME)
 
 
-def synthetic_sats(el_deg, az_deg, frame=FRAME, xy=CENTRE_XY, range_m=2.2e7):
-    """Satellites at the given elevation/azimuth seen from the point xy."""
-    return satellites_at(el_deg, az_deg, frame, xy, range_m)
-
-
-SATS = synthetic_sats([70, 45, 30, 20, 15, 35, 55, 12], [0, 60, 130, 200, 260, 310, 170, 90])
-
-
-def true_pr(xy, clock_m, sats=SATS, frame=FRAME):
-    return true_pseudoranges(xy, clock_m, sats, frame)
+def true_pr(xy, clock_m, sats=SATS):
+    return true_pseudoranges(xy, clock_m, sats, FRAME)
 
 
 def test_kf_beats_wls_for_constant_velocity():

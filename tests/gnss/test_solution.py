@@ -6,23 +6,16 @@ import numpy as np
 from icl_sumo.gnss.clock import clock_process_noise
 from icl_sumo.gnss.motion import ConstantVelocity
 from icl_sumo.gnss.solution import kf_init_from_fix, kf_predict, kf_update, wls_fix
-from icl_sumo.experiment.synthetic import satellites_at, true_pseudoranges
+from icl_sumo.experiment.synthetic import SKY_XY_M, sky_satellites, true_pseudoranges
 from icl_sumo.network.geo import GeoFrame
 
 FRAME = GeoFrame.ann_arbor()
-CENTRE_XY = np.array([5000.0, 4000.0])
+CENTRE_XY = np.array(SKY_XY_M)
+SATS = sky_satellites(FRAME)
 
 
-def synthetic_sats(el_deg, az_deg, frame=FRAME, xy=CENTRE_XY, range_m=2.2e7):
-    """Satellites at the given elevation/azimuth seen from the point xy."""
-    return satellites_at(el_deg, az_deg, frame, xy, range_m)
-
-
-SATS = synthetic_sats([70, 45, 30, 20, 15, 35, 55, 12], [0, 60, 130, 200, 260, 310, 170, 90])
-
-
-def true_pr(xy, clock_m, sats=SATS, frame=FRAME):
-    return true_pseudoranges(xy, clock_m, sats, frame)
+def true_pr(xy, clock_m, sats=SATS):
+    return true_pseudoranges(xy, clock_m, sats, FRAME)
 
 
 def test_wls_zero_noise_reproduces_truth_to_mm():
@@ -63,7 +56,7 @@ def test_dop_sanity():
     assert fix.gdop[0] >= fix.pdop[0] >= fix.hdop[0]
     assert np.isclose(fix.pdop[0] ** 2, fix.hdop[0] ** 2 + fix.vdop[0] ** 2)
     # fewer, clustered satellites -> worse DOP
-    sats_bad = synthetic_sats([60, 55, 50, 65], [0, 20, 40, 10])
+    sats_bad = sky_satellites(FRAME, [60, 55, 50, 65], [0, 20, 40, 10])
     fix_bad = wls_fix(true_pr(CENTRE_XY[None], np.zeros(1), sats_bad), sats_bad, FRAME)
     assert fix_bad.hdop[0] > 3 * fix.hdop[0]
     # formal covariance with unit sigma equals the (x, y) part of the DOP geometry

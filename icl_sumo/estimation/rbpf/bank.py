@@ -198,10 +198,10 @@ class FastRbpfBank:
         fuse(self.state, self.pairs, dest_row, src_row, count, self.rng, states=states, pair_filter=pair_filter)
 
     def inject(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray:
-        """Recovery from a wrong or lost mode after an update (:meth:`.recovery.Recovery.inject`,
-        by the last update's fit and ambiguous pairs); returns the mask of filters that burst."""
-        return self.recovery.inject(self.state, self.pairs, pair_filter, pair_vehicle, fix, self.fit,
-                                    self.ambiguous, self.rng)
+        """A burst after an update for the filters whose fit collapsed
+        (:meth:`.recovery.Recovery.inject`, by the last update's fit); returns the mask of
+        filters that burst."""
+        return self.recovery.inject(self.state, self.pairs, pair_filter, pair_vehicle, fix, self.fit, self.rng)
 
     def step(self, dt_s: float, pair_filter, pair_vehicle, fix: FixInput, fusion=None) -> BankStep:
         """Satellites -> predict -> (fusion) -> update -> estimate -> resample -> recovery.

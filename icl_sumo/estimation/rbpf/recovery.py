@@ -102,7 +102,7 @@ class Recovery:
         return rows
 
     def inject(self, state: BankState, store: PairStore, pair_filter, pair_vehicle, fix: FixInput, fit: np.ndarray,
-               ambiguous: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+               rng: np.random.Generator) -> np.ndarray:
         """A burst for the filters of pairs ``(pair_filter[K], pair_vehicle[K])`` whose fit
         collapsed. Returns the mask of filters that burst.
 
@@ -115,14 +115,15 @@ class Recovery:
         members' mean bias-to-position map. Only a filter of at least
         ``recovery.burst_min_members`` members bursts: a car alone that fits no lane is
         more likely off the map (a parking lot, a street the map lacks) than the common
-        errors of every receiver jumped, and a burst would drag it onto a lane. The model: at an update the common errors jump
-        so with probability ``lambda = recovery.jump_probability``; the particles are then
+        errors of every receiver jumped, and a burst would drag it onto a lane. The model:
+        at an update the common errors jump so with probability ``lambda =
+        recovery.jump_probability``; the particles are then
         a draw from the mixture proposal ``(1 - b) T + b J`` of the predictive ``(1 -
         lambda) T + lambda J`` (``T`` the Gauss-Markov step, ``J`` the jump), and each new
         particle carries the importance weight ``lambda (1 - b) / ((1 - lambda) b)``
         relative to a kept one (a defensive mixture, Hesterberg 1995): the road decides
         whether the jump happened. The new particles take their ancestor's member states
-        (in ``store``). ``ambiguous`` is not used (the signature of the former redraws).
+        (in ``store``).
         """
         cfg = self.config
         pf = np.asarray(pair_filter, int)

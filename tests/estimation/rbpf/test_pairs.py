@@ -8,17 +8,13 @@ import numpy as np
 
 from icl_sumo.estimation.rbpf import PairStates, PairStore, floor_covariance
 from icl_sumo.estimation.config import ComputeConfig, RoadConfig
-from icl_sumo.experiment.synthetic import estimation_config, small_fix_input
+from icl_sumo.experiment.synthetic import estimation_config, small_fix_input, small_pair_states
 
 
 _fix = small_fix_input
 
 
-def _pair_states(keys, p, t_s=0.0, seed=0):
-    rng = np.random.default_rng(seed)
-    k = len(keys)
-    return PairStates(np.asarray(keys, np.uint64), rng.normal(size=(k, p, 2)), np.tile(np.eye(2), (k, 1, 1)),
-                      rng.normal(size=(k, p)), np.zeros(k, bool), np.full(k, t_s), np.zeros(k, np.uint64))
+_pair_states = small_pair_states
 
 
 def test_pair_states_keep_compacts_in_place_to_the_rows_take_copies():

@@ -32,8 +32,7 @@ def test_a_burst_s_particles_carry_the_jump_model_s_importance_weight():
     st.log_w = normalise_log_weights(np.arange(p, dtype=float)[None, :])
     before = st.log_w.copy()
     rec = Recovery(cfg)
-    burst = rec.inject(st, PairStore(p), np.array([0, 0]), np.array([0, 1]), _fix(v=2), np.array([np.log(0.1)]),
-                       np.zeros(2, bool), rng)
+    burst = rec.inject(st, PairStore(p), np.array([0, 0]), np.array([0, 1]), _fix(v=2), np.array([np.log(0.1)]), rng)
     assert burst.tolist() == [True]
     new = np.argsort(before[0], kind="stable")[: round(b * p)]  # the lowest weights were replaced
     kept = np.setdiff1d(np.arange(p), new)
@@ -52,10 +51,9 @@ def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
     pf, pv = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])  # two members each
     rec = Recovery(cfg)
     low = np.array([np.log(0.1), 0.0])  # filter 0 fits no lane
-    amb = np.zeros(4, bool)
-    assert not rec.inject(st, PairStore(p), pf, pv, fix, low, amb, rng).any()
+    assert not rec.inject(st, PairStore(p), pf, pv, fix, low, rng).any()
     bias = st.bias_m.copy()
-    burst = rec.inject(st, PairStore(p), pf, pv, fix, low, amb, rng)
+    burst = rec.inject(st, PairStore(p), pf, pv, fix, low, rng)
     assert burst.tolist() == [True, False] and rec.bursts == 1 and rec.low_fit.tolist() == [0, 0]
     assert int((st.bias_m[0] != bias[0]).any(axis=1).sum()) == round(0.25 * p)
     assert np.array_equal(st.bias_m[1], bias[1])
@@ -64,7 +62,7 @@ def test_recovery_bursts_after_the_fit_stays_low_and_counts_them():
     # tell a jump of the common errors from its own car leaving the map
     alone = Recovery(cfg)
     for _ in range(4):
-        assert not alone.inject(st, PairStore(p), np.array([0, 1]), np.array([0, 1]), fix, low, np.zeros(2, bool), rng).any()
+        assert not alone.inject(st, PairStore(p), np.array([0, 1]), np.array([0, 1]), fix, low, rng).any()
     assert alone.bursts == 0
 
 

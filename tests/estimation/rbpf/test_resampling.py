@@ -7,19 +7,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
-from icl_sumo.experiment.synthetic import small_bank_state
-from icl_sumo.estimation.rbpf import RESAMPLERS, PairStates, PairStore, draw_ancestors, normalise_log_weights, resample_filters, systematic_draws, systematic_indices
+from icl_sumo.experiment.synthetic import small_bank_state, small_pair_states
+from icl_sumo.estimation.rbpf import RESAMPLERS, PairStore, draw_ancestors, normalise_log_weights, resample_filters, systematic_draws, systematic_indices
 from icl_sumo.estimation.rbpf.resampling import effective_sample_size, systematic_resample
 
 
 _state = small_bank_state
 
 
-def _pair_states(keys, p, t_s=0.0, seed=0):
-    rng = np.random.default_rng(seed)
-    k = len(keys)
-    return PairStates(np.asarray(keys, np.uint64), rng.normal(size=(k, p, 2)), np.tile(np.eye(2), (k, 1, 1)),
-                      rng.normal(size=(k, p)), np.zeros(k, bool), np.full(k, t_s), np.zeros(k, np.uint64))
+_pair_states = small_pair_states
 
 
 def test_systematic_draws_equal_the_one_filter_draws_row_by_row():
