@@ -96,7 +96,7 @@ WORLD_ELEMENTS: dict[str, dict[str, Any]] = {
     # Safety Pilot recording's bound, docs/design.md), and the filters told its 1-sigma (a map's
     # stated accuracy, not its draws: the road likelihood widened by it)
     "map": {"network.map_error_sigma_m": 1.5, "network.map_error_length_m": 200.0,
-            "estimation.road.map_sigma_m": 1.5},
+            "estimation.road.map_sigma_m": 1.5, "estimation.road.map_error_length_m": 200.0},
     # a channel that bursts and congests: a Gilbert-Elliott chain per link with the PDR curve as
     # its mean, delivery falling with the busy ratio of every packet's bytes (comms/congestion.py),
     # and icl's particle sets cut to what fits one DSRC packet (docs/design.md, "The channel")

@@ -92,6 +92,21 @@ class RoadConfig:
         0.0, lo=0.0, hi=50.0,
         doc="1-sigma lateral error of the map's lane centre lines [m] (0: exact; widens the road likelihood)",
     )
+    # A map's error stays with its road: the lanes of a stretch are off by the same metre
+    # for hundreds of metres (network.map_error_length_m; OpenStreetMap's offsets are
+    # correlated over whole ways). Taken as new at every update (0, white) the filter counts
+    # that metre again at each update of a car on the stretch, and its ellipses shrink
+    # around the wrong place (the realistic world's coverage 0.33-0.53, issue 25). With a
+    # length, each member's state holds the map's offset beside its fix error: the road
+    # measures their sum, the sum's covariance starts from R + map_sigma_m^2 I, the fix
+    # error's part decays with time (fix_error_tau_s) and the map's part with the distance
+    # driven, exp(-d / map_error_length_m); the estimate of the position is the fix error's
+    # share of the sum (docs/design.md, "The map's error held along the road").
+    map_error_length_m: float = param(
+        0.0, lo=0.0, hi=1e5,
+        doc="correlation length of the map's error along the road [m]: > 0 holds it in each member's state "
+            "(decaying with the distance driven); 0: white, new at every update (needs map_sigma_m > 0 to matter)",
+    )
     # The lateral model: where a car is across its matched lane. "uniform" (the paper's):
     # anywhere in the lane, the likelihood the probability of being inside it (its sd
     # 0.92 m across a 3.2 m lane), so a car on its centre line looks better placed than its

@@ -91,7 +91,17 @@ from .rbpf import (
     normalise_log_weights,
 )
 from .rbpf.inputs import satellite_bits
-from .rbpf.pairs import fix_error_covariance, fix_error_decay, rescaled_covariance, standing_members
+from .rbpf.pairs import (
+    fix_error_covariance,
+    fix_error_decay,
+    fix_share,
+    held_map_prediction,
+    held_map_variance,
+    likelihood_map_sigma,
+    map_error_decay,
+    rescaled_covariance,
+    standing_members,
+)
 from .rbpf.recovery import (
     jump_log_weight,
     mean_map_inverse,
@@ -287,7 +297,7 @@ class ExactRbpf:
                     else np.zeros(v, bool))
         sats = satellite_bits(ok, self.prn)
         fix_cov = None if fix is None or fix.cov_xy_m2 is None else np.asarray(fix.cov_xy_m2, float)[rows]
-        fe_mu, fe_cov, fe_r = self._fix_errors(prev, cov, sats, fix_cov)
+        fe_mu, fe_cov, fe_r = self._fix_errors(prev, cov, sats, fix_cov, self._map_decay(prev, fix, rows))
         head, vel = self._directions(heading_deg, fix, rows, mean, kept)
         # the members' positions under each particle: the EKF's minus its fix error (with
         # conditioning; without, the EKF's with its own covariance, as the fast filter's fix)
@@ -313,7 +323,12 @@ class ExactRbpf:
                     np.where(st[..., None], fe_cov, cov_post), fe_r, sats)
         self.log_w = normalise_log_weights(self.log_w + ll)
         ess = float(effective_sample_size(self.log_w))
-        if conditioning:
+        m2 = held_map_variance(cfg)
+        if conditioning and m2 > 0.0:  # the states hold fix error + map offset: the fix error's share
+            a = fix_share(fe_r, m2)
+            xy, cov_xy, bias = self._estimate(pos - np.einsum("pvij,pvj->pvi", a, mu_post),
+                                              fe_r - a @ (fe_r + m2 * np.eye(2) - cov_post) @ a)
+        elif conditioning:
             xy, cov_xy, bias = self._estimate(pos - mu_post, cov_post)
         else:
             xy, cov_xy, bias = self._estimate(pos, cxy)
@@ -375,7 +390,21 @@ class ExactRbpf:
             mean[:, nv], cov[:, nv] = self._init_members(pr0[nv], sat_ecef_m, sig[nv], ok[nv])
         return mean, cov, ll, log_z_prev
 
-    def _fix_errors(self, prev: np.ndarray, cov: np.ndarray, sats: np.ndarray, fix_cov: np.ndarray | None = None):
+    def _map_decay(self, prev: np.ndarray, fix, rows: np.ndarray) -> np.ndarray | None:
+        """``rho_map [V]`` of the map's offset the members' states hold (the fast filter's
+        :func:`.rbpf.pairs.map_error_decay`, by the distance driven since their last
+        update), or None when the states do not hold it."""
+        if held_map_variance(self.config) <= 0.0:
+            return None
+        kept = prev >= 0
+        rho = np.zeros(prev.size)
+        if fix is not None and kept.any():
+            age = self._t_s - self.t_last[prev[kept]]
+            rho[kept] = map_error_decay(age, rows[kept], fix, self.config)
+        return rho
+
+    def _fix_errors(self, prev: np.ndarray, cov: np.ndarray, sats: np.ndarray, fix_cov: np.ndarray | None = None,
+                    rho_map: np.ndarray | None = None):
         """The members' fix-error states predicted to this update: ``(mu [P, V, 2], cov [P,
         V, 2, 2], R [P, V, 2, 2])``, the fast filter's model (:meth:`.rbpf.PairStore.predicted`)
         per particle. ``R`` is the covariance of the EKF's position error,
@@ -391,19 +420,27 @@ class ExactRbpf:
         fix_error_tau_s)`` over the time since its last update (0 when its satellites
         changed, ``sats[V]`` against the stored masks): ``mu <- rho mu``, its covariance
         relaxes to ``R`` relative to ``R`` then (:func:`.rbpf.pairs.rescaled_covariance`);
-        a new member starts at ``mu = 0``, ``cov = R``."""
+        a new member starts at ``mu = 0``, ``cov = R``. With ``rho_map[V]`` the states hold
+        the map's offset too (:func:`.rbpf.pairs.held_map_prediction`): a new member starts
+        at ``R + M I``, a stored one decays by ``gamma``."""
         p, v = cov.shape[:2]
         reported = cov[:, :, [IX, IY]][:, :, :, [IX, IY]] if fix_cov is None else np.broadcast_to(fix_cov, (p, v, 2, 2))
         r_now = fix_error_covariance(reported, self.config)
-        mu, fcov = np.zeros((p, v, 2)), r_now.copy()
+        m2 = held_map_variance(self.config) if rho_map is not None else 0.0
+        mu, fcov = np.zeros((p, v, 2)), r_now + m2 * np.eye(2)
         kept = prev >= 0
         if kept.any():
             kv, src = np.flatnonzero(kept), prev[kept]
             rho = fix_error_decay(self._t_s - self.t_last[src], self.sats[src] == sats[kv], self.config)  # [nk]
-            mu[:, kv] = rho[None, :, None] * self.fe_mu[:, src]
             flat = (p * kv.size, 2, 2)
-            fcov[:, kv] = rescaled_covariance(self.fe_cov[:, src].reshape(flat), self.fe_r[:, src].reshape(flat),
-                                              r_now[:, kv].reshape(flat), np.tile(rho, p)).reshape(p, kv.size, 2, 2)
+            args = (self.fe_cov[:, src].reshape(flat), self.fe_r[:, src].reshape(flat), r_now[:, kv].reshape(flat))
+            if m2 > 0.0:
+                gamma, c = held_map_prediction(*args, m2, np.tile(rho, p), np.tile(rho_map[kv], p))
+                fcov[:, kv] = c.reshape(p, kv.size, 2, 2)
+                mu[:, kv] = np.einsum("pvij,pvj->pvi", gamma.reshape(p, kv.size, 2, 2), self.fe_mu[:, src])
+            else:
+                mu[:, kv] = rho[None, :, None] * self.fe_mu[:, src]
+                fcov[:, kv] = rescaled_covariance(*args, np.tile(rho, p)).reshape(p, kv.size, 2, 2)
         return mu, fcov, r_now
 
     def _stored_rows(self, ids: list) -> np.ndarray:
@@ -472,6 +509,7 @@ class ExactRbpf:
         settings = road_settings(cfg)
         if cfg.road.conditioning:
             settings["min_sigma_m"] = NUMERICAL_MIN_SIGMA_M
+            settings["map_sigma_m"] = likelihood_map_sigma(cfg)  # (0 when the states hold the map's error)
         return road_measurement(self.lane_map, xy_m[:, :, 0], xy_m[:, :, 1], cov_m2, heading_deg=head, vel_mps=vel,
                                 group=np.arange(v)[None, :], **settings)
 

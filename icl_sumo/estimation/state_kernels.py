@@ -148,7 +148,7 @@ def predicted_states(mu_src: np.ndarray, log_z_src: np.ndarray, src: np.ndarray,
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing, log_lik,
+def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing, log_lik, split, fbase, use_split,
                      mu_store, cov_store, log_z_store, err, pcov):
     for k in prange(pf.size):
         f = pf[k]
@@ -179,6 +179,14 @@ def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing
         q11 = c11 + a10 * c01 + a11 * c11
         q01 = 0.5 * (q01 + q10)
         st = standing[k]
+        # the state's fix-error share (the identity when it holds the fix error alone)
+        b00 = 1.0
+        b01 = 0.0
+        b11 = 1.0
+        if use_split:
+            b00 = split[k, 0, 0]
+            b01 = split[k, 0, 1]
+            b11 = split[k, 1, 1]
         # the pair's estimates: mean fix error, and the position's spread over the particles
         ex = 0.0
         ey = 0.0
@@ -190,8 +198,12 @@ def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing
             uy = mu[k, p, 1] - shift[k, p, 1]
             ex += wp * ux
             ey += wp * uy
-            mx += wp * (gc[k, p, 0] + ux)
-            my += wp * (gc[k, p, 1] + uy)
+            if use_split:
+                mx += wp * (gc[k, p, 0] + b00 * ux + b01 * uy)
+                my += wp * (gc[k, p, 1] + b01 * ux + b11 * uy)
+            else:
+                mx += wp * (gc[k, p, 0] + ux)
+                my += wp * (gc[k, p, 1] + uy)
             if st:
                 mu_store[k, p, 0] = mu[k, p, 0]
                 mu_store[k, p, 1] = mu[k, p, 1]
@@ -205,17 +217,40 @@ def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing
         s11 = 0.0
         for p in range(p_n):
             wp = w_f[f, p]
-            dx = gc[k, p, 0] + mu[k, p, 0] - shift[k, p, 0] - mx
-            dy = gc[k, p, 1] + mu[k, p, 1] - shift[k, p, 1] - my
+            if use_split:
+                ux = mu[k, p, 0] - shift[k, p, 0]
+                uy = mu[k, p, 1] - shift[k, p, 1]
+                dx = gc[k, p, 0] + b00 * ux + b01 * uy - mx
+                dy = gc[k, p, 1] + b01 * ux + b11 * uy - my
+            else:
+                dx = gc[k, p, 0] + mu[k, p, 0] - shift[k, p, 0] - mx
+                dy = gc[k, p, 1] + mu[k, p, 1] - shift[k, p, 1] - my
             s00 += wp * dx * dx
             s01 += wp * dx * dy
             s11 += wp * dy * dy
+        if use_split:  # the fix error's part: A mu, and R - A S A + A Q A (fbase = R - A S A)
+            e0 = b00 * ex + b01 * ey
+            ey = b01 * ex + b11 * ey
+            ex = e0
+            t00 = b00 * q00 + b01 * q01
+            t01 = b00 * q01 + b01 * q11
+            t10 = b01 * q00 + b11 * q01
+            t11 = b01 * q01 + b11 * q11
+            f00 = fbase[k, 0, 0] + t00 * b00 + t01 * b01
+            f01 = fbase[k, 0, 1] + t00 * b01 + t01 * b11
+            f10 = fbase[k, 1, 0] + t10 * b00 + t11 * b01
+            f11 = fbase[k, 1, 1] + t10 * b01 + t11 * b11
+            f01 = 0.5 * (f01 + f10)
+        else:
+            f00 = q00
+            f01 = q01
+            f11 = q11
         err[k, 0] = ex
         err[k, 1] = ey
-        pcov[k, 0, 0] = s00 + q00
-        pcov[k, 0, 1] = s01 + q01
-        pcov[k, 1, 0] = s01 + q01
-        pcov[k, 1, 1] = s11 + q11
+        pcov[k, 0, 0] = s00 + f00
+        pcov[k, 0, 1] = s01 + f01
+        pcov[k, 1, 0] = s01 + f01
+        pcov[k, 1, 1] = s11 + f11
         if st:
             cov_store[k, 0, 0] = c00
             cov_store[k, 0, 1] = c01
@@ -228,7 +263,7 @@ def _condition_pairs(w_f, pf, mu, cov, shift, ratio, sigma, normal, gc, standing
             cov_store[k, 1, 1] = q11
 
 
-def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
+def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None, split=None):
     """The members' fix-error states conditioned on their road measurement, what is stored
     of them, and each pair's estimates, in one compiled pass per pair (no ``[K, P]``
     temporaries).
@@ -245,7 +280,10 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
     (the particles' weighted spread of ``G_i C_p + mu_p`` plus the conditioned ``C``).
     ``out``: the five arrays to write them to (C-contiguous float64 of those shapes, e.g.
     views of larger ones; ``mu_store`` and ``log_z_store`` may be float32: rounded as
-    written), else new ones. :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
+    written), else new ones. ``split``: ``(A [K, 2, 2], fbase [K, 2, 2])`` when the states
+    hold the fix error and the map's offset as their sum (:func:`.rbpf.pairs.fix_share`):
+    the estimates are then the fix error's part, ``err = A mean(mu)``, the spread of ``G_i
+    C_p + A mu_p`` and ``fbase + A C' A`` with ``fbase = R - A S A``. :func:`condition_pairs_numpy` is the reference (equal to rounding: sums in another
     order).
     """
     k, p = mu.shape[:2]
@@ -267,14 +305,20 @@ def condition_pairs(w_f, pf, mu, cov, meas, gc, standing, out=None):
             raise ValueError("condition_pairs: out must be five C-contiguous arrays of shapes " + str(want) +
                              ", float64 (the stored mu and log_z may be float32)")
     c = np.ascontiguousarray
+    if split is None:
+        a_s = f_s = np.zeros((0, 2, 2))
+    else:
+        a_s, f_s = (c(x, np.float64) for x in split)
+        if a_s.shape != (k, 2, 2) or f_s.shape != (k, 2, 2):
+            raise ValueError(f"condition_pairs: split must be two [{k}, 2, 2] arrays")
     _condition_pairs(c(w_f, np.float64), c(pf, np.int64), c(mu, np.float64), c(cov, np.float64),
                      c(meas.shift_m, np.float64), c(meas.var_ratio, np.float64), c(meas.sigma_m, np.float64),
                      c(meas.normal, np.float64), c(gc, np.float64), c(standing, np.bool_), c(meas.log_lik, np.float64),
-                     *outs)
+                     a_s, f_s, split is not None, *outs)
     return outs
 
 
-def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing, out=None):
+def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing, out=None, split=None):
     """The numpy form of :func:`condition_pairs` (the reference; ``out`` is not used: it
     returns its own arrays)."""
     w = w_f[pf]  # [K, P] posterior weights of each pair's filter
@@ -287,7 +331,11 @@ def condition_pairs_numpy(w_f, pf, mu, cov, meas, gc, standing, out=None):
     mu_store = np.where(st[:, None, None], mu, mu_post)
     cov_store = np.where(st[:, None, None], cov, cov_post)
     log_z = np.where(st[:, None], meas.log_lik, 0.0)
-    err, pcov = pair_moments(w, gc, mu_post, cov_post)
+    if split is None:
+        err, pcov = pair_moments(w, gc, mu_post, cov_post)
+    else:  # the fix error's part of the held sum
+        a, fbase = split
+        err, pcov = pair_moments(w, gc, mu_post @ a, fbase + a @ cov_post @ a)  # (a symmetric)
     return mu_store, cov_store, log_z, err, pcov
 
 

@@ -102,6 +102,75 @@ def rescaled_covariance(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.nd
     return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
+def held_map_variance(config) -> float:
+    """``M`` [m^2]: the variance per axis of the map's error that the members' states hold
+    (``road.map_sigma_m^2`` when ``road.map_error_length_m > 0``), else 0: the map's error,
+    if any, is white and widens the road likelihood instead (:func:`likelihood_map_sigma`)."""
+    road = config.road
+    return float(road.map_sigma_m) ** 2 if road.map_error_length_m > 0.0 else 0.0
+
+
+def likelihood_map_sigma(config) -> float:
+    """The map's 1-sigma the road likelihood adds [m]: ``road.map_sigma_m``, or 0 when the
+    members' states hold the map's error (:func:`held_map_variance`: their covariance has it)."""
+    return 0.0 if held_map_variance(config) > 0.0 else float(config.road.map_sigma_m)
+
+
+def sqrtm_spd2(a_m2: np.ndarray) -> np.ndarray:
+    """The symmetric square root of 2 x 2 symmetric positive-definite matrices ``[..., 2,
+    2]``, in closed form: ``(A + sqrt(det A) I) / sqrt(tr A + 2 sqrt(det A))``."""
+    a = np.asarray(a_m2, float)
+    sd = np.sqrt(np.maximum(a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0], 0.0))
+    t = np.sqrt(a[..., 0, 0] + a[..., 1, 1] + 2.0 * sd)
+    return (a + sd[..., None, None] * np.eye(2)) / t[..., None, None]
+
+
+def fix_share(r_m2: np.ndarray, m_m2: float) -> np.ndarray:
+    """``A = R (R + M I)^-1 [..., 2, 2]`` (symmetric: ``R`` and ``R + M I`` commute): the
+    fix error's share of a state that holds the fix error (covariance ``R``) and the map's
+    offset (``M I``) as their sum. Given the sum, the fix error's mean is ``A mu`` and its
+    covariance ``R - A (S - P) A`` (``S = R + M I``, ``P`` the sum's): exact for what one
+    measurement of the sum teaches, the collapsed state's rule after several."""
+    r = np.asarray(r_m2, float)
+    s = r + m_m2 * np.eye(2)
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    inv = np.stack([np.stack([s[..., 1, 1], -s[..., 0, 1]], -1), np.stack([-s[..., 1, 0], s[..., 0, 0]], -1)], -2)
+    out = r @ (inv / det[..., None, None])
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def held_map_prediction(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.ndarray, m_m2: float,
+                        rho_fix: np.ndarray, rho_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The prediction of ``K`` states that hold a fix error and the map's offset as their
+    sum ``d = f + m`` (prior covariances ``R`` and ``M I``, decaying by ``rho_fix[K]`` and
+    ``rho_map[K]``): ``(gamma [K, 2, 2], cov [K, 2, 2])`` with the predicted mean ``gamma
+    mu`` and covariance.
+
+    The state is collapsed (one 2-D sum, not the two parts): its parts are split in the
+    proportion of their priors, ``f = A d``, ``m = B d`` (``A = R S^-1``, ``B = M S^-1``,
+    ``S = R + M I``), so ``gamma = rho_fix A + rho_map B`` and what the state learnt,
+    ``D = S - P``, fades as ``gamma D gamma``: ``P_now = S_now - gamma D gamma``, taken, as
+    :func:`rescaled_covariance` takes it, relative to the sum's prior then and now
+    (``S^1/2``, which commutes with ``gamma``), so a fix whose reported error shrank
+    predicts to its new prior. With ``M = 0`` it is :func:`rescaled_covariance` (the
+    symmetric root for the Cholesky factor). Exact for one measurement of the sum; after
+    several it forgets the map's part at the blend of the two rates."""
+    eye = np.eye(2)
+    s_then = np.asarray(r_then_m2, float) + m_m2 * eye
+    s_now = np.asarray(r_now_m2, float) + m_m2 * eye
+    a = fix_share(r_then_m2, m_m2)
+    rf = np.asarray(rho_fix, float)[:, None, None]
+    rm = np.asarray(rho_map, float)[:, None, None]
+    gamma = rf * a + rm * (eye - a)
+    h_then = sqrtm_spd2(s_then)
+    hi_then = np.linalg.inv(h_then)
+    n = hi_then @ np.asarray(p_m2, float) @ hi_then  # the state's covariance relative to its prior
+    d = eye - 0.5 * (n + np.swapaxes(n, -1, -2))
+    h_now = sqrtm_spd2(s_now)
+    out = h_now @ (eye - gamma @ d @ gamma) @ h_now
+    return gamma, 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
 def fix_error_covariance(reported_m2: np.ndarray, config) -> np.ndarray:
     """``R [..., 2, 2]``: the covariance a fix's error is taken to have, ``fix_cov_scale``
     times what its receiver reported (``reported_m2[..., 2, 2]``), floored at
@@ -119,6 +188,19 @@ def fix_error_decay(age_s: np.ndarray, same_satellites: np.ndarray, config) -> n
     tau = config.fix_error_tau_s
     r = np.exp(-age / tau) if tau > 0 else np.zeros(age.shape)
     return np.where(np.asarray(same_satellites, bool), r, 0.0)
+
+
+def map_error_decay(age_s: np.ndarray, pv: np.ndarray, fix: FixInput, config) -> np.ndarray:
+    """``rho_map [K]`` of the map's offset held in states last updated ``age_s[K]`` ago by
+    members ``pv[K]``: ``exp(-d / road.map_error_length_m)`` with ``d`` the distance driven
+    since, the fix's speed times the age (the map's error is a field along the road: a car
+    that stands keeps its offset, whatever its fix error does). Without velocities, 0 (a
+    new offset: no memory claimed)."""
+    if fix.vel_mps is None:
+        return np.zeros(len(pv))
+    vel = np.nan_to_num(np.asarray(fix.vel_mps, float)[pv])
+    d = np.hypot(vel[:, 0], vel[:, 1]) * np.asarray(age_s, float)
+    return np.exp(-d / config.road.map_error_length_m)
 
 
 def pair_hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
@@ -254,8 +336,10 @@ class PairStore:
         k = pf.size
         r_cov = fix_error_covariance(np.asarray(fix.cov_xy_m2, float)[pv], cfg)
         sats = satellite_mask(fix)[pv]
-        cov = r_cov.copy()
+        m2 = held_map_variance(cfg)  # > 0: the states hold the map's offset too (their sum)
+        cov = r_cov + m2 * np.eye(2) if m2 > 0.0 else r_cov.copy()
         rho = np.zeros(k)
+        gamma = None
         st = self.states
         src = lookup_pairs(self.rows, st.key, pf, key)
         has = src >= 0
@@ -263,13 +347,22 @@ class PairStore:
             has[has] = t_s - st.t_s[src[has]] <= cfg.road.state_memory_s
             s_ = src[has]
             rho[has] = fix_error_decay(t_s - st.t_s[s_], st.sats[s_] == sats[has], cfg)
-            if st.r_cov is not None:  # relative to the fix's own covariance then and now
+            if m2 > 0.0:  # the map's part decays with the distance driven since
+                rho_map = map_error_decay(t_s - st.t_s[s_], pv[has], fix, cfg)
+                g, cov[has] = held_map_prediction(st.cov[s_], st.r_cov[s_], r_cov[has], m2, rho[has], rho_map)
+                gamma = np.zeros((k, 2, 2))
+                gamma[has] = g
+            elif st.r_cov is not None:  # relative to the fix's own covariance then and now
                 cov[has] = rescaled_covariance(st.cov[s_], st.r_cov[s_], r_cov[has], rho[has])
             else:
                 cov[has] = (rho[has] ** 2)[:, None, None] * st.cov[s_] + (1.0 - rho[has] ** 2)[:, None, None] * r_cov[has]
         src = np.where(has, src, -1)
         use_z = st.standing[np.maximum(src, 0)] & has if len(st.standing) else np.zeros(k, bool)  # stood: its ratio
-        mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
+        if gamma is None:
+            mu, log_z = predicted_states(st.mu, st.log_z, src, rho, use_z)  # [K, P, 2], [K, P] (zero: a new pair)
+        else:  # mu <- gamma mu (a matrix per pair: the two parts decay at their own rates)
+            mu, log_z = predicted_states(st.mu, st.log_z, src, np.ones(k), use_z)
+            mu = mu @ np.swapaxes(gamma, 1, 2)
         return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.road.standing_speed_mps), np.full(k, t_s),
                           sats, r_cov)
 

@@ -18,6 +18,7 @@ from scipy.special import logsumexp
 from ..mapmatch import RoadMeasurement, road_log_likelihood, road_measurement, road_settings
 from ..state_kernels import pair_slots
 from .inputs import FixInput
+from .pairs import likelihood_map_sigma
 
 #: With road conditioning the cross-lane floor ``min_cross_sigma_m`` bounds the members'
 #: fix-error state (:func:`.pairs.floor_covariance`, so the state absorbs it); the
@@ -105,7 +106,9 @@ def _pair_velocity(config, pv: np.ndarray, fix: FixInput) -> np.ndarray | None:
 def measure_road(config, lane_map, pv, fix: FixInput, gc: np.ndarray, mu: np.ndarray,
                  cov_m2: np.ndarray) -> RoadMeasurement:
     """The road measurement of every pair's particle positions ``xy_i - (gc + mu)``
-    (``gc, mu [K, P, 2]``: ``G_i C_p`` and the member's fix error; ``pv[K]`` the pairs'
+    (``gc, mu [K, P, 2]``: ``G_i C_p`` and the member's fix error, plus the map's offset
+    when the states hold it, :func:`.pairs.held_map_variance`: the map's error is then in
+    ``cov_m2`` and not added again; ``pv[K]`` the pairs'
     vehicles) with the pairs' predictive covariance ``cov_m2[K, 2, 2]``, grouped by
     vehicle for the lane map (the pairs' order, stable-sorted by vehicle, given as the
     lane map's row order: no sorted copies, no index arrays of the points' size)."""
@@ -122,7 +125,8 @@ def measure_road(config, lane_map, pv, fix: FixInput, gc: np.ndarray, mu: np.nda
     cov = np.asarray(cov_m2, float)[:, None, :, :]
     return road_measurement(lane_map, x, y, cov, vel_mps=vel, group=pv[:, None],
                             heading_deg=pair_heading(config, pv, fix), row_order=o,
-                            **{**road_settings(config), "min_sigma_m": NUMERICAL_MIN_SIGMA_M})
+                            **{**road_settings(config), "min_sigma_m": NUMERICAL_MIN_SIGMA_M,
+                               "map_sigma_m": likelihood_map_sigma(config)})
 
 
 def pair_log_likelihood(config, lane_map, bias_m: np.ndarray, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray:
