@@ -107,6 +107,17 @@ class RoadConfig:
         doc="correlation length of the map's error along the road [m]: > 0 holds it in each member's state "
             "(decaying with the distance driven); 0: white, new at every update (needs map_sigma_m > 0 to matter)",
     )
+    # Members of one filter on the same stretch of map share its offset; taken as
+    # independent, n of them make the filter n times as sure of what is one offset (to it
+    # the offset looks like a common error). On: each member's share of the map's variance
+    # is multiplied by the filter's members within map_error_length_m of it (weighted
+    # exp(-d / L)), so n members at one place carry the information of one. The count does
+    # not look at the lanes' directions (cars on crossing streets constrain different
+    # components of the offset), so it errs on the wide side.
+    map_shared: bool = param(
+        True, doc="with map_error_length_m > 0: members near each other share the map's offset (its variance "
+                  "multiplied by their count); off: each member's offset independent",
+    )
     # The lateral model: where a car is across its matched lane. "uniform" (the paper's):
     # anywhere in the lane, the likelihood the probability of being inside it (its sd
     # 0.92 m across a 3.2 m lane), so a car on its centre line looks better placed than its

@@ -97,6 +97,7 @@ from .rbpf.pairs import (
     fix_share,
     held_map_prediction,
     held_map_variance,
+    held_map_variances,
     likelihood_map_sigma,
     map_error_decay,
     rescaled_covariance,
@@ -162,6 +163,7 @@ class ExactRbpf:
         self.fe_mu = np.zeros((self.n_particles, 0, 2))
         self.fe_cov = np.zeros((self.n_particles, 0, 2, 2))
         self.fe_r = np.zeros((self.n_particles, 0, 2, 2))
+        self.fe_m = np.zeros(0)  # [M] the variance of the map's offset each member's state holds (0: none) [m^2]
         self.sats = np.zeros(0, np.uint64)  # [M] bit mask of each member's satellites at its last update
         self.standing = np.zeros(0, bool)  # [M] the member stood still at its last update
         self.t_last = np.zeros(0)  # [M] the time of its last update [s]
@@ -297,7 +299,8 @@ class ExactRbpf:
                     else np.zeros(v, bool))
         sats = satellite_bits(ok, self.prn)
         fix_cov = None if fix is None or fix.cov_xy_m2 is None else np.asarray(fix.cov_xy_m2, float)[rows]
-        fe_mu, fe_cov, fe_r = self._fix_errors(prev, cov, sats, fix_cov, self._map_decay(prev, fix, rows))
+        m_now = self._map_variances(fix, rows, mean)
+        fe_mu, fe_cov, fe_r = self._fix_errors(prev, cov, sats, fix_cov, self._map_decay(prev, fix, rows), m_now)
         head, vel = self._directions(heading_deg, fix, rows, mean, kept)
         # the members' positions under each particle: the EKF's minus its fix error (with
         # conditioning; without, the EKF's with its own covariance, as the fast filter's fix)
@@ -320,14 +323,13 @@ class ExactRbpf:
         # (the parent of its conditioning), a moving one's conditioned
         st = standing[None, :, None]
         self._store(ids, mean, cov, log_z, standing, np.where(st, fe_mu, mu_post),
-                    np.where(st[..., None], fe_cov, cov_post), fe_r, sats)
+                    np.where(st[..., None], fe_cov, cov_post), fe_r, sats, m_now)
         self.log_w = normalise_log_weights(self.log_w + ll)
         ess = float(effective_sample_size(self.log_w))
-        m2 = held_map_variance(cfg)
-        if conditioning and m2 > 0.0:  # the states hold fix error + map offset: the fix error's share
-            a = fix_share(fe_r, m2)
+        if conditioning and m_now is not None:  # the states hold fix error + map offset: the fix error's share
+            a = fix_share(fe_r, m_now[None, :])
             xy, cov_xy, bias = self._estimate(pos - np.einsum("pvij,pvj->pvi", a, mu_post),
-                                              fe_r - a @ (fe_r + m2 * np.eye(2) - cov_post) @ a)
+                                              fe_r - a @ (fe_r + m_now[None, :, None, None] * np.eye(2) - cov_post) @ a)
         elif conditioning:
             xy, cov_xy, bias = self._estimate(pos - mu_post, cov_post)
         else:
@@ -390,6 +392,19 @@ class ExactRbpf:
             mean[:, nv], cov[:, nv] = self._init_members(pr0[nv], sat_ecef_m, sig[nv], ok[nv])
         return mean, cov, ll, log_z_prev
 
+    def _map_variances(self, fix, rows: np.ndarray, mean: np.ndarray) -> np.ndarray | None:
+        """``M [V]`` the map's variance the members' states hold (the fast filter's
+        :func:`.rbpf.pairs.held_map_variances`, this filter's members at their fixes, or
+        at the EKFs' mean positions without fixes), or None when they hold none."""
+        if held_map_variance(self.config) <= 0.0 or not self.config.road.conditioning:
+            return None
+        v = mean.shape[1]
+        if fix is not None:
+            xy = np.asarray(fix.xy_m, float)[rows]
+        else:
+            xy = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IX, IY]])
+        return held_map_variances(self.config, np.zeros(v, int), xy)
+
     def _map_decay(self, prev: np.ndarray, fix, rows: np.ndarray) -> np.ndarray | None:
         """``rho_map [V]`` of the map's offset the members' states hold (the fast filter's
         :func:`.rbpf.pairs.map_error_decay`, by the distance driven since their last
@@ -404,7 +419,7 @@ class ExactRbpf:
         return rho
 
     def _fix_errors(self, prev: np.ndarray, cov: np.ndarray, sats: np.ndarray, fix_cov: np.ndarray | None = None,
-                    rho_map: np.ndarray | None = None):
+                    rho_map: np.ndarray | None = None, m_now: np.ndarray | None = None):
         """The members' fix-error states predicted to this update: ``(mu [P, V, 2], cov [P,
         V, 2, 2], R [P, V, 2, 2])``, the fast filter's model (:meth:`.rbpf.PairStore.predicted`)
         per particle. ``R`` is the covariance of the EKF's position error,
@@ -421,21 +436,22 @@ class ExactRbpf:
         changed, ``sats[V]`` against the stored masks): ``mu <- rho mu``, its covariance
         relaxes to ``R`` relative to ``R`` then (:func:`.rbpf.pairs.rescaled_covariance`);
         a new member starts at ``mu = 0``, ``cov = R``. With ``rho_map[V]`` the states hold
-        the map's offset too (:func:`.rbpf.pairs.held_map_prediction`): a new member starts
-        at ``R + M I``, a stored one decays by ``gamma``."""
+        the map's offset too, of variance ``m_now[V]`` (:func:`.rbpf.pairs.held_map_prediction`):
+        a new member starts at ``R + M I``, a stored one decays by ``gamma``."""
         p, v = cov.shape[:2]
         reported = cov[:, :, [IX, IY]][:, :, :, [IX, IY]] if fix_cov is None else np.broadcast_to(fix_cov, (p, v, 2, 2))
         r_now = fix_error_covariance(reported, self.config)
-        m2 = held_map_variance(self.config) if rho_map is not None else 0.0
-        mu, fcov = np.zeros((p, v, 2)), r_now + m2 * np.eye(2)
+        held = rho_map is not None and m_now is not None
+        mu, fcov = np.zeros((p, v, 2)), r_now + (m_now[None, :, None, None] * np.eye(2) if held else 0.0)
         kept = prev >= 0
         if kept.any():
             kv, src = np.flatnonzero(kept), prev[kept]
             rho = fix_error_decay(self._t_s - self.t_last[src], self.sats[src] == sats[kv], self.config)  # [nk]
             flat = (p * kv.size, 2, 2)
             args = (self.fe_cov[:, src].reshape(flat), self.fe_r[:, src].reshape(flat), r_now[:, kv].reshape(flat))
-            if m2 > 0.0:
-                gamma, c = held_map_prediction(*args, m2, np.tile(rho, p), np.tile(rho_map[kv], p))
+            if held:
+                gamma, c = held_map_prediction(*args, np.tile(self.fe_m[src], p), np.tile(m_now[kv], p),
+                                               np.tile(rho, p), np.tile(rho_map[kv], p))
                 fcov[:, kv] = c.reshape(p, kv.size, 2, 2)
                 mu[:, kv] = np.einsum("pvij,pvj->pvi", gamma.reshape(p, kv.size, 2, 2), self.fe_mu[:, src])
             else:
@@ -453,7 +469,7 @@ class ExactRbpf:
             prev = np.where((prev >= 0) & (age <= self.config.road.state_memory_s), prev, -1)
         return prev
 
-    def _store(self, ids: list, mean, cov, log_z, standing, fe_mu, fe_cov, fe_r, sats) -> None:
+    def _store(self, ids: list, mean, cov, log_z, standing, fe_mu, fe_cov, fe_r, sats, fe_m=None) -> None:
         """Store this update's members (first, in their order) and after them the stored
         members that missed it, for ``state_memory_s`` since their last update."""
         now = self._t_s
@@ -467,6 +483,7 @@ class ExactRbpf:
         self.fe_mu = np.concatenate([fe_mu, self.fe_mu[:, rest]], axis=1)
         self.fe_cov = np.concatenate([fe_cov, self.fe_cov[:, rest]], axis=1)
         self.fe_r = np.concatenate([fe_r, self.fe_r[:, rest]], axis=1)
+        self.fe_m = np.r_[np.zeros(len(ids)) if fe_m is None else np.asarray(fe_m, float), self.fe_m[rest]]
         self.sats = np.r_[np.asarray(sats, np.uint64), self.sats[rest]]
         self.standing = np.r_[np.asarray(standing, bool), self.standing[rest]]
         self.t_last = np.r_[np.full(len(ids), now), self.t_last[rest]]

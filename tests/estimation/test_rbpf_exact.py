@@ -185,6 +185,27 @@ def test_fast_and_exact_agree_on_the_fix_error_state(grid_lane_map):
     assert abs(r["cov_fast"] - r["cov_exact"]) < 0.02
 
 
+@pytest.mark.parametrize("shared", [False, True])
+def test_fast_and_exact_agree_when_the_states_hold_the_map_error(grid_lane_map, shared):
+    """With the map's error held in the members' states (map_sigma_m 0.5, map_error_length_m
+    200: fix error + map offset as their sum, :func:`.rbpf.pairs.held_map_prediction`;
+    shared: each member's share multiplied by the members near it) both filters carry the
+    same state (measured: means 0.021 / 0.048 m apart (median), traces' ratio 1.006 /
+    1.041, RMSE 0.53 / 0.61 m fast, 0.55 / 0.64 exact). Not asserted: with 1.5 m shared by
+    the four cars (3 m each) the two part by 0.69 m (RMSE 1.91 fast, 1.42 exact, traces'
+    ratio 0.67); with the road teaching each car little, each filter's position is its own
+    GNSS (the receiver's fix, or the EKF's), and which of the two makes the gap is not
+    established."""
+    held = dict(FIX_ERROR_MODEL, road=RoadConfig(map_sigma_m=0.5, map_error_length_m=200.0, map_shared=shared))
+    r = run_defaults(grid_lane_map, "moving", 3, n_epochs=100, **held)
+    plain = run_defaults(grid_lane_map, "moving", 3, n_epochs=100, **FIX_ERROR_MODEL)
+    assert r["diff_median"] < 0.07 and r["diff_max"] < 0.15
+    assert abs(r["trace_ratio_median"] - 1.0) < 0.06
+    assert abs(r["rmse_fast"] - r["rmse_exact"]) < 0.05
+    assert r["cov_fast"] >= plain["cov_fast"] - 0.01  # a map that may be off: no narrower ellipses
+    assert r["rmse_fast"] > plain["rmse_fast"]  # and the road helps less (the map told to be exact here)
+
+
 def test_exact_fix_error_state_decays_as_configured(grid_lane_map):
     """The exact filter's fix-error state (per particle and member): it starts at ``R =
     fix_cov_scale`` times its receiver's fix covariance (floored), the road conditions it

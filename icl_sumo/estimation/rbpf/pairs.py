@@ -50,7 +50,9 @@ class PairStates:
     member's satellites then (a change renews its fix error); r_cov: ``[K, 2, 2]`` the
     fix's own error covariance ``R`` then (``fix_cov_scale`` times what its receiver
     reported, floored), the scale against which the state's information is kept
-    (:func:`rescaled_covariance`; None: not known). The bank's stored states keep ``mu``
+    (:func:`rescaled_covariance`; None: not known); map_var: ``[K]`` the variance per axis
+    of the map's offset the state holds besides the fix error (:func:`held_map_variances`;
+    None: it holds none) [m^2]. The bank's stored states keep ``mu``
     and ``log_z`` in float32 with ``estimation.compute.store_float32``.
     """
 
@@ -62,17 +64,20 @@ class PairStates:
     t_s: np.ndarray
     sats: np.ndarray
     r_cov: np.ndarray | None = None
+    map_var: np.ndarray | None = None
 
     def take(self, idx: np.ndarray) -> "PairStates":
         return PairStates(self.key[idx], self.mu[idx], self.cov[idx], self.log_z[idx], self.standing[idx],
-                          self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx])
+                          self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx],
+                          None if self.map_var is None else self.map_var[idx])
 
     def keep(self, idx: np.ndarray) -> "PairStates":
         """:meth:`take` of increasing rows ``idx``, the large arrays compacted in place
         (:func:`.state_kernels.compact_rows`: this object's arrays are changed; no copy of
         their size). For the bank's own stored states, which nothing else holds."""
         return PairStates(self.key[idx], compact_rows(self.mu, idx), self.cov[idx], compact_rows(self.log_z, idx),
-                          self.standing[idx], self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx])
+                          self.standing[idx], self.t_s[idx], self.sats[idx], None if self.r_cov is None else self.r_cov[idx],
+                          None if self.map_var is None else self.map_var[idx])
 
     @staticmethod
     def empty(n_particles: int) -> "PairStates":
@@ -110,6 +115,46 @@ def held_map_variance(config) -> float:
     return float(road.map_sigma_m) ** 2 if road.map_error_length_m > 0.0 else 0.0
 
 
+def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float) -> np.ndarray:
+    """``c [K]``: for each pair, the members of its filter ``pf[K]`` (itself included) that
+    share its stretch of map, ``sum_j exp(-|x_k - x_j| / length_m)`` over the filter's
+    pairs at positions ``xy_m[K, 2]``. One padded ``[F', M, M]`` distance block (``M`` the
+    largest member count)."""
+    pf = np.asarray(pf, int)
+    k = pf.size
+    if k == 0:
+        return np.zeros(0)
+    rows, frow = np.unique(pf, return_inverse=True)
+    order = np.argsort(frow, kind="stable")
+    cnt = np.bincount(frow, minlength=len(rows))
+    slot = np.empty(k, dtype=int)
+    slot[order] = np.arange(k) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    pad = np.full((len(rows), int(cnt.max()), 2), np.nan)
+    pad[frow, slot] = np.asarray(xy_m, float)
+    d = np.hypot(pad[:, :, None, 0] - pad[:, None, :, 0], pad[:, :, None, 1] - pad[:, None, :, 1])  # [F', M, M]
+    c = np.nansum(np.exp(-d / float(length_m)), axis=2)  # (padding: NaN, not counted)
+    return c[frow, slot]
+
+
+def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray) -> np.ndarray | None:
+    """``M [K]`` [m^2] the map's variance per axis the states of pairs ``pf[K]`` (members
+    at ``xy_m[K, 2]``) hold, or None when they hold none (:func:`held_map_variance` 0).
+
+    Members of one filter that drive on the same stretch of map share its offset, which a
+    filter that takes their lanes as independent counts once per member: to the filter
+    the shared offset looks like a common error, and ``n`` members make it ``n`` times as
+    sure of it. Each member's share is discounted by the members around it
+    (:func:`map_neighbour_counts`, within ``map_error_length_m``): ``M_k = map_sigma^2 c_k``,
+    so that ``n`` members at one place carry the information of one (the inflation of
+    correlated measurements by their count); members far apart keep ``map_sigma^2``."""
+    m2 = held_map_variance(config)
+    if m2 <= 0.0:
+        return None
+    if not config.road.map_shared:
+        return np.full(len(pf), m2)
+    return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m)
+
+
 def likelihood_map_sigma(config) -> float:
     """The map's 1-sigma the road likelihood adds [m]: ``road.map_sigma_m``, or 0 when the
     members' states hold the map's error (:func:`held_map_variance`: their covariance has it)."""
@@ -125,26 +170,27 @@ def sqrtm_spd2(a_m2: np.ndarray) -> np.ndarray:
     return (a + sd[..., None, None] * np.eye(2)) / t[..., None, None]
 
 
-def fix_share(r_m2: np.ndarray, m_m2: float) -> np.ndarray:
-    """``A = R (R + M I)^-1 [..., 2, 2]`` (symmetric: ``R`` and ``R + M I`` commute): the
+def fix_share(r_m2: np.ndarray, m_m2) -> np.ndarray:
+    """``A = R (R + M I)^-1 [..., 2, 2]`` (``M`` a scalar or ``[...]``; symmetric: ``R`` and ``R + M I`` commute): the
     fix error's share of a state that holds the fix error (covariance ``R``) and the map's
     offset (``M I``) as their sum. Given the sum, the fix error's mean is ``A mu`` and its
     covariance ``R - A (S - P) A`` (``S = R + M I``, ``P`` the sum's): exact for what one
     measurement of the sum teaches, the collapsed state's rule after several."""
     r = np.asarray(r_m2, float)
-    s = r + m_m2 * np.eye(2)
+    s = r + np.asarray(m_m2, float)[..., None, None] * np.eye(2)
     det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
     inv = np.stack([np.stack([s[..., 1, 1], -s[..., 0, 1]], -1), np.stack([-s[..., 1, 0], s[..., 0, 0]], -1)], -2)
     out = r @ (inv / det[..., None, None])
     return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
-def held_map_prediction(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.ndarray, m_m2: float,
+def held_map_prediction(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.ndarray, m_then_m2, m_now_m2,
                         rho_fix: np.ndarray, rho_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The prediction of ``K`` states that hold a fix error and the map's offset as their
     sum ``d = f + m`` (prior covariances ``R`` and ``M I``, decaying by ``rho_fix[K]`` and
     ``rho_map[K]``): ``(gamma [K, 2, 2], cov [K, 2, 2])`` with the predicted mean ``gamma
-    mu`` and covariance.
+    mu`` and covariance. ``m_then_m2, m_now_m2``: ``M`` then and now (scalars or ``[K]``:
+    :func:`held_map_variances`).
 
     The state is collapsed (one 2-D sum, not the two parts): its parts are split in the
     proportion of their priors, ``f = A d``, ``m = B d`` (``A = R S^-1``, ``B = M S^-1``,
@@ -156,9 +202,9 @@ def held_map_prediction(p_m2: np.ndarray, r_then_m2: np.ndarray, r_now_m2: np.nd
     symmetric root for the Cholesky factor). Exact for one measurement of the sum; after
     several it forgets the map's part at the blend of the two rates."""
     eye = np.eye(2)
-    s_then = np.asarray(r_then_m2, float) + m_m2 * eye
-    s_now = np.asarray(r_now_m2, float) + m_m2 * eye
-    a = fix_share(r_then_m2, m_m2)
+    s_then = np.asarray(r_then_m2, float) + np.asarray(m_then_m2, float)[..., None, None] * eye
+    s_now = np.asarray(r_now_m2, float) + np.asarray(m_now_m2, float)[..., None, None] * eye
+    a = fix_share(r_then_m2, m_then_m2)
     rf = np.asarray(rho_fix, float)[:, None, None]
     rm = np.asarray(rho_map, float)[:, None, None]
     gamma = rf * a + rm * (eye - a)
@@ -336,8 +382,9 @@ class PairStore:
         k = pf.size
         r_cov = fix_error_covariance(np.asarray(fix.cov_xy_m2, float)[pv], cfg)
         sats = satellite_mask(fix)[pv]
-        m2 = held_map_variance(cfg)  # > 0: the states hold the map's offset too (their sum)
-        cov = r_cov + m2 * np.eye(2) if m2 > 0.0 else r_cov.copy()
+        # not None: the states hold the map's offset too (their sum), M [K] per pair
+        m2 = held_map_variances(cfg, pf, np.asarray(fix.xy_m, float)[pv])
+        cov = r_cov + m2[:, None, None] * np.eye(2) if m2 is not None else r_cov.copy()
         rho = np.zeros(k)
         gamma = None
         st = self.states
@@ -347,9 +394,11 @@ class PairStore:
             has[has] = t_s - st.t_s[src[has]] <= cfg.road.state_memory_s
             s_ = src[has]
             rho[has] = fix_error_decay(t_s - st.t_s[s_], st.sats[s_] == sats[has], cfg)
-            if m2 > 0.0:  # the map's part decays with the distance driven since
+            if m2 is not None:  # the map's part decays with the distance driven since
                 rho_map = map_error_decay(t_s - st.t_s[s_], pv[has], fix, cfg)
-                g, cov[has] = held_map_prediction(st.cov[s_], st.r_cov[s_], r_cov[has], m2, rho[has], rho_map)
+                m_then = st.map_var[s_] if st.map_var is not None else m2[has]
+                g, cov[has] = held_map_prediction(st.cov[s_], st.r_cov[s_], r_cov[has], m_then, m2[has], rho[has],
+                                                  rho_map)
                 gamma = np.zeros((k, 2, 2))
                 gamma[has] = g
             elif st.r_cov is not None:  # relative to the fix's own covariance then and now
@@ -364,7 +413,7 @@ class PairStore:
             mu, log_z = predicted_states(st.mu, st.log_z, src, np.ones(k), use_z)
             mu = mu @ np.swapaxes(gamma, 1, 2)
         return PairStates(key, mu, cov, log_z, standing_members(pv, fix, cfg.road.standing_speed_mps), np.full(k, t_s),
-                          sats, r_cov)
+                          sats, r_cov, m2)
 
     def begin_update(self, pf: np.ndarray, states: PairStates, t_s: float, memory_s: float,
                      float32: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -381,7 +430,8 @@ class PairStore:
         dtype = np.float32 if float32 else np.float64  # the stored states' (their memory: config)
         mu_s, cov_s, log_z_s = np.empty((n_all, p, 2), dtype), np.empty((n_all, 2, 2)), np.empty((n_all, p), dtype)
         mu_s[k:], cov_s[k:], log_z_s[k:] = kept.mu, kept.cov, kept.log_z  # the kept pairs now, then freed
-        self._kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats, kept.r_cov)
+        self._kept = PairStates(kept.key, None, None, None, kept.standing, kept.t_s, kept.sats, kept.r_cov,
+                                kept.map_var)
         self.states = None
         return mu_s, cov_s, log_z_s
 
@@ -395,7 +445,10 @@ class PairStore:
                                  np.concatenate([states.standing, kept.standing]),
                                  np.concatenate([states.t_s, kept.t_s]), np.concatenate([states.sats, kept.sats]),
                                  None if states.r_cov is None or kept.r_cov is None
-                                 else np.concatenate([states.r_cov, kept.r_cov]))
+                                 else np.concatenate([states.r_cov, kept.r_cov]),
+                                 None if states.map_var is None or (kept.map_var is None and len(kept.key))
+                                 else np.concatenate([states.map_var, np.zeros(0) if kept.map_var is None
+                                                      else kept.map_var]))
 
     def copy_particles(self, rows: np.ndarray, dest: np.ndarray, src: np.ndarray) -> None:
         """In place: in the stored pairs of filters ``rows[T]`` (ascending), particle

@@ -26,7 +26,7 @@ from ...errors import IclError
 from ..state_kernels import condition_pairs, condition_pairs_numpy
 from .estimates import pair_estimates
 from .inputs import FixInput
-from .pairs import PairStates, PairStore, fix_share, held_map_variance
+from .pairs import PairStates, PairStore, fix_share
 from .prediction import condition_prior, condition_risen, residual_sums
 from .resampling import effective_sample_size, normalise_log_weights
 from .road import (
@@ -175,11 +175,10 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
     members = np.diff(np.r_[starts, k])
     cond = condition_pairs if cfg.compute.compiled_kernels else condition_pairs_numpy
     width = shift_width(pf)  # the whole update's form of G C, for every block
-    m2 = held_map_variance(cfg)
     split = None
-    if m2 > 0.0:  # the states hold fix error + map offset: the estimates are the fix error's share
-        a = fix_share(states.r_cov, m2)
-        split = (a, states.r_cov - a @ (states.r_cov + m2 * np.eye(2)) @ a)
+    if states.map_var is not None:  # the states hold fix error + map offset: the estimates are the fix error's share
+        a = fix_share(states.r_cov, states.map_var)
+        split = (a, states.r_cov - a @ (states.r_cov + states.map_var[:, None, None] * np.eye(2)) @ a)
     ends = np.r_[starts[1:], k]
     for a_seg, b_seg in spans:  # each block a run of pairs: views, no copies
         lo, hi = int(starts[a_seg]), int(ends[b_seg - 1])

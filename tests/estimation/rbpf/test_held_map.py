@@ -16,6 +16,8 @@ from icl_sumo.estimation.rbpf.pairs import (
     fix_share,
     held_map_prediction,
     held_map_variance,
+    held_map_variances,
+    map_neighbour_counts,
     likelihood_map_sigma,
     rescaled_covariance,
     sqrtm_spd2,
@@ -52,7 +54,7 @@ def test_one_measurement_predicts_as_the_two_part_kalman_filter(rho_fix, rho_map
     z = rng.standard_normal(2)
     gain = s @ np.linalg.inv(s + noise)
     mu, p = gain @ z, s - gain @ s  # the sum's posterior
-    gamma, cov = held_map_prediction(p[None], r[None], r[None], m2, np.array([rho_fix]), np.array([rho_map]))
+    gamma, cov = held_map_prediction(p[None], r[None], r[None], m2, m2, np.array([rho_fix]), np.array([rho_map]))
     # the joint state: x = (f, m), prior blockdiag(R, M I), measured through H = [I, I]
     j = np.block([[r, np.zeros((2, 2))], [np.zeros((2, 2)), m2 * np.eye(2)]])
     h = np.hstack([np.eye(2), np.eye(2)])
@@ -74,13 +76,15 @@ def test_without_a_map_error_it_is_the_rescaled_fix_error_state():
     r_then, r_now = _spd(rng, k), _spd(rng, k)
     p = 0.4 * r_then
     rho = rng.uniform(0, 1, k)
-    gamma, cov = held_map_prediction(p, r_then, r_now, 0.0, rho, rho)
+    gamma, cov = held_map_prediction(p, r_then, r_now, 0.0, 0.0, rho, rho)
     np.testing.assert_allclose(gamma, rho[:, None, None] * np.eye(2), atol=1e-15)
     np.testing.assert_allclose(cov, rescaled_covariance(p, r_then, r_now, rho), atol=1e-12)
     # whatever it learnt, a predicted state stays positive definite and below its prior
-    gamma, cov = held_map_prediction(p, r_then, r_now, 2.25, rho, rng.uniform(0, 1, k))
-    for c, rn in zip(cov, r_now):
+    gamma, cov = held_map_prediction(p, r_then, r_now, 2.25, rng.uniform(1, 3, k) * 2.25, rho, rng.uniform(0, 1, k))
+    for c in cov:
         assert np.all(np.linalg.eigvalsh(c) > 0)
+    gamma, cov = held_map_prediction(p, r_then, r_now, 2.25, 2.25, rho, rng.uniform(0, 1, k))
+    for c, rn in zip(cov, r_now):
         assert np.all(np.linalg.eigvalsh(rn + 2.25 * np.eye(2) - c) >= -1e-12)
 
 
@@ -109,10 +113,10 @@ def test_a_standing_car_keeps_its_map_offset_and_a_driving_one_forgets_it_with_d
     store = PairStore(p)
     stored = small_pair_states([10, 11], p, t_s=0.0)
     r_then = fix_error_covariance(np.asarray(fix.cov_xy_m2)[:2], cfg)
-    store.rows = np.array([0, 0])
+    store.rows = np.array([0, 1])  # one member per filter: no neighbours share the map's offset
     store.states = PairStates(stored.key, stored.mu, stored.cov, stored.log_z, stored.standing, stored.t_s,
-                              stored.sats, r_then)  # sats 0: the fix's differ (a new fix error)
-    got = store.predicted(np.array([0, 0, 0]), np.array([0, 1, 2]), fix, 10.0, cfg)
+                              stored.sats, r_then, np.full(2, 2.25))  # sats 0: the fix's differ (a new fix error)
+    got = store.predicted(np.array([0, 1, 2]), np.array([0, 1, 2]), fix, 10.0, cfg)
     b = np.eye(2) - fix_share(r_then, 2.25)  # the map's share
     np.testing.assert_allclose(got.mu[0], stored.mu[0] @ b[0], atol=1e-12)
     np.testing.assert_allclose(got.mu[1], np.exp(-1.0) * stored.mu[1] @ b[1], atol=1e-12)
@@ -120,6 +124,19 @@ def test_a_standing_car_keeps_its_map_offset_and_a_driving_one_forgets_it_with_d
     np.testing.assert_allclose(got.cov[2], r_now[2] + 2.25 * np.eye(2), atol=1e-12)  # a new pair
     assert np.all(got.mu[2] == 0.0)
     np.testing.assert_allclose(got.r_cov, r_now)
+    np.testing.assert_allclose(got.map_var, 2.25)
+
+
+def test_members_on_one_stretch_of_map_share_its_offset():
+    """n members at one place count as one (each holds n times the map's variance); members
+    far apart, or in other filters, keep their own; the count falls as exp(-d / L)."""
+    pf = np.array([0, 0, 0, 1, 1, 2])
+    xy = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [200.0, 0.0], [5.0, 5.0]])
+    c = map_neighbour_counts(pf, xy, 200.0)
+    np.testing.assert_allclose(c, [3.0, 3.0, 3.0, 1 + np.exp(-1.0), 1 + np.exp(-1.0), 1.0])
+    np.testing.assert_allclose(held_map_variances(_held_config(), pf, xy), 2.25 * c)
+    assert held_map_variances(_held_config(length_m=0.0), pf, xy) is None
+    assert map_neighbour_counts(np.zeros(0, int), np.zeros((0, 2)), 200.0).shape == (0,)
 
 
 def _measurement(rng, k, p):
