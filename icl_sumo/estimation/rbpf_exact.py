@@ -403,7 +403,7 @@ class ExactRbpf:
             xy = np.asarray(fix.xy_m, float)[rows]
         else:
             xy = np.einsum("p,pvk->vk", np.exp(self.log_w), mean[:, :, [IX, IY]])
-        return held_map_variances(self.config, np.zeros(v, int), xy)
+        return held_map_variances(self.config, np.zeros(v, int), xy, self.lane_map)
 
     def _map_decay(self, prev: np.ndarray, fix, rows: np.ndarray) -> np.ndarray | None:
         """``rho_map [V]`` of the map's offset the members' states hold (the fast filter's

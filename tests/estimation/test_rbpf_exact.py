@@ -190,12 +190,12 @@ def test_fast_and_exact_agree_when_the_states_hold_the_map_error(grid_lane_map, 
     """With the map's error held in the members' states (map_sigma_m 0.5, map_error_length_m
     200: fix error + map offset as their sum, :func:`.rbpf.pairs.held_map_prediction`;
     shared: each member's share multiplied by the members near it) both filters carry the
-    same state (measured: means 0.021 / 0.048 m apart (median), traces' ratio 1.006 /
-    1.041, RMSE 0.53 / 0.61 m fast, 0.55 / 0.64 exact). Not asserted: with 1.5 m shared by
-    the four cars (3 m each) the two part by 0.69 m (RMSE 1.91 fast, 1.42 exact, traces'
-    ratio 0.67); with the road teaching each car little, each filter's position is its own
-    GNSS (the receiver's fix, or the EKF's), and which of the two makes the gap is not
-    established."""
+    same state (measured: means 0.021 / 0.041 m apart (median), traces' ratio 1.006 /
+    0.985, RMSE 0.53 / 0.55 m fast, 0.55 / 0.59 exact). Not asserted: with 1.5 m shared
+    (the crossing's two streets: each car holds twice the map's variance) the two part by
+    0.20 m (median; RMSE 1.18 fast, 1.07 exact, traces' ratio 0.81); with the road
+    teaching each car less, each filter's position leans on its own GNSS (the receiver's
+    fix, or the EKF's), and which of the two makes the gap is not established."""
     held = dict(FIX_ERROR_MODEL, road=RoadConfig(map_sigma_m=0.5, map_error_length_m=200.0, map_shared=shared))
     r = run_defaults(grid_lane_map, "moving", 3, n_epochs=100, **held)
     plain = run_defaults(grid_lane_map, "moving", 3, n_epochs=100, **FIX_ERROR_MODEL)

@@ -154,7 +154,7 @@ class FastRbpfBank:
     def pair_states(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput) -> PairStates:
         """The fix-error states of pairs ``(pf[K], pv[K])`` predicted to now
         (:meth:`.pairs.PairStore.predicted`)."""
-        return self.pairs.predicted(pf, pv, fix, self.state.t_s, self.config)
+        return self.pairs.predicted(pf, pv, fix, self.state.t_s, self.config, self.lane_map)
 
     def pair_log_likelihood(self, pair_filter: np.ndarray, pair_vehicle: np.ndarray, fix: FixInput) -> np.ndarray:
         """Road log-likelihood of every (filter, member) pair and particle, ``[K, P]``

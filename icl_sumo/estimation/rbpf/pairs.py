@@ -115,11 +115,15 @@ def held_map_variance(config) -> float:
     return float(road.map_sigma_m) ** 2 if road.map_error_length_m > 0.0 else 0.0
 
 
-def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float) -> np.ndarray:
+def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float,
+                         heading_deg: np.ndarray | None = None) -> np.ndarray:
     """``c [K]``: for each pair, the members of its filter ``pf[K]`` (itself included) that
-    share its stretch of map, ``sum_j exp(-|x_k - x_j| / length_m)`` over the filter's
-    pairs at positions ``xy_m[K, 2]``. One padded ``[F', M, M]`` distance block (``M`` the
-    largest member count)."""
+    share its stretch of map, ``sum_j exp(-|x_k - x_j| / length_m) cos^2(h_k - h_j)`` over
+    the filter's pairs at positions ``xy_m[K, 2]`` on lanes of directions
+    ``heading_deg[K]`` (a car measures the offset across its lane: two cars on one street
+    share it, two on crossing streets measure its two components; NaN or None: direction
+    unknown, counted whole). One padded ``[F', M, M]`` block (``M`` the largest member
+    count)."""
     pf = np.asarray(pf, int)
     k = pf.size
     if k == 0:
@@ -132,11 +136,17 @@ def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float) -> n
     pad = np.full((len(rows), int(cnt.max()), 2), np.nan)
     pad[frow, slot] = np.asarray(xy_m, float)
     d = np.hypot(pad[:, :, None, 0] - pad[:, None, :, 0], pad[:, :, None, 1] - pad[:, None, :, 1])  # [F', M, M]
-    c = np.nansum(np.exp(-d / float(length_m)), axis=2)  # (padding: NaN, not counted)
+    w = np.exp(-d / float(length_m))  # (padding: NaN, not counted)
+    if heading_deg is not None:
+        hp = np.full((len(rows), int(cnt.max())), np.nan)
+        hp[frow, slot] = np.radians(np.asarray(heading_deg, float))
+        align = np.cos(hp[:, :, None] - hp[:, None, :]) ** 2
+        w = w * np.where(np.isnan(align) & ~np.isnan(w), 1.0, align)  # unknown direction: whole
+    c = np.nansum(w, axis=2)
     return c[frow, slot]
 
 
-def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray) -> np.ndarray | None:
+def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) -> np.ndarray | None:
     """``M [K]`` [m^2] the map's variance per axis the states of pairs ``pf[K]`` (members
     at ``xy_m[K, 2]``) hold, or None when they hold none (:func:`held_map_variance` 0).
 
@@ -144,15 +154,21 @@ def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray) -> np.ndarray |
     filter that takes their lanes as independent counts once per member: to the filter
     the shared offset looks like a common error, and ``n`` members make it ``n`` times as
     sure of it. Each member's share is discounted by the members around it
-    (:func:`map_neighbour_counts`, within ``map_error_length_m``): ``M_k = map_sigma^2 c_k``,
-    so that ``n`` members at one place carry the information of one (the inflation of
-    correlated measurements by their count); members far apart keep ``map_sigma^2``."""
+    (:func:`map_neighbour_counts`, within ``map_error_length_m``, by the directions of
+    their nearest lanes in ``lane_map`` when given): ``M_k = map_sigma^2 c_k``, so that
+    ``n`` members on one street carry the information of one (the inflation of correlated
+    measurements by their count); members far apart, or on crossing streets, keep
+    ``map_sigma^2``."""
     m2 = held_map_variance(config)
     if m2 <= 0.0:
         return None
     if not config.road.map_shared:
         return np.full(len(pf), m2)
-    return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m)
+    head = None
+    if lane_map is not None and len(pf):
+        xy = np.asarray(xy_m, float)
+        head = lane_map.nearest(xy[:, 0], xy[:, 1], max_dist_m=config.road.match_max_dist_m).heading_deg
+    return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m, head)
 
 
 def likelihood_map_sigma(config) -> float:
@@ -356,7 +372,8 @@ class PairStore:
             idx = np.flatnonzero(keep)
             self.rows, self.states = old_row[idx], old.keep(idx)
 
-    def predicted(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput, t_s: float, config) -> PairStates:
+    def predicted(self, pf: np.ndarray, pv: np.ndarray, fix: FixInput, t_s: float, config,
+                  lane_map=None) -> PairStates:
         """The fix-error states of pairs ``(pf[K], pv[K])`` predicted to the bank's time ``t_s``.
 
         A stored pair (same filter, or the filter it was copied from, and the same member;
@@ -383,7 +400,7 @@ class PairStore:
         r_cov = fix_error_covariance(np.asarray(fix.cov_xy_m2, float)[pv], cfg)
         sats = satellite_mask(fix)[pv]
         # not None: the states hold the map's offset too (their sum), M [K] per pair
-        m2 = held_map_variances(cfg, pf, np.asarray(fix.xy_m, float)[pv])
+        m2 = held_map_variances(cfg, pf, np.asarray(fix.xy_m, float)[pv], lane_map)
         cov = r_cov + m2[:, None, None] * np.eye(2) if m2 is not None else r_cov.copy()
         rho = np.zeros(k)
         gamma = None

@@ -96,7 +96,7 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     unknown = heading_unknown(cfg, pv, fix)  # [K] matched to the lanes of both directions
     if conditioning:
         if states is None:
-            states = store.predicted(pf, pv, fix, state.t_s, cfg)
+            states = store.predicted(pf, pv, fix, state.t_s, cfg, lane_map)
         err, pcov, oneway, fit = condition_road(state, store, cfg, lane_map, pf, pv, fix, states, starts, rows, ll,
                                                 spans)
         unknown &= ~oneway  # a one-way street has one direction to match

@@ -137,6 +137,31 @@ def test_members_on_one_stretch_of_map_share_its_offset():
     np.testing.assert_allclose(held_map_variances(_held_config(), pf, xy), 2.25 * c)
     assert held_map_variances(_held_config(length_m=0.0), pf, xy) is None
     assert map_neighbour_counts(np.zeros(0, int), np.zeros((0, 2)), 200.0).shape == (0,)
+    # by their lanes' directions: one street (either way) shares the offset across it,
+    # crossing streets measure its two components; an unknown direction counts whole
+    pf = np.zeros(4, int)
+    xy = np.zeros((4, 2))
+    c = map_neighbour_counts(pf, xy, 200.0, np.array([0.0, 180.0, 90.0, np.nan]))
+    np.testing.assert_allclose(c, [3.0, 3.0, 2.0, 4.0], atol=1e-12)
+
+
+def test_the_counts_take_the_directions_of_the_nearest_lanes(grid_lane_map):
+    """On the grid's crossing: two cars on the east-west street and two on the north-south
+    one each count two (not four)."""
+    from icl_sumo.experiment.synthetic import road_lanes
+
+    ew, ns = road_lanes(grid_lane_map, "ew"), road_lanes(grid_lane_map, "ns")
+    lanes = np.r_[ew[[0, 5]], ns[[1, 6]]]
+    shapes = grid_lane_map.lane_shapes()
+    xy = np.array([shapes[i][len(shapes[i]) // 2] if len(shapes[i]) > 2 else shapes[i].mean(axis=0) for i in lanes])
+    q = grid_lane_map.nearest(xy[:, 0], xy[:, 1])
+    m = held_map_variances(_held_config(length_m=1e6), np.zeros(4, int), xy, grid_lane_map)
+    head = q.heading_deg
+    want = 2.25 * map_neighbour_counts(np.zeros(4, int), xy, 1e6, head)
+    np.testing.assert_allclose(m, want)
+    same = np.abs(np.cos(np.radians(head[:, None] - head[None, :]))) > 0.99
+    assert same.sum(axis=1).tolist() == [2, 2, 2, 2]  # the two streets of the test
+    np.testing.assert_allclose(m, 2.25 * 2.0, rtol=1e-3)  # (the distances: exp(-d / 1e6))
 
 
 def _measurement(rng, k, p):
