@@ -9,7 +9,7 @@ import warnings
 import pytest
 
 from icl_sumo.errors import ConfigError
-from icl_sumo.scenario import load_scenario, scenario_to_dict, with_overrides
+from icl_sumo.scenario import Scenario, load_scenario, scenario_to_dict, with_overrides
 
 LIMIT = sys.get_int_max_str_digits()
 ROOT_SCENARIOS = ["scenarios/rush_hour", "scenarios/crossroad4", "scenarios/stationary"]
@@ -279,4 +279,14 @@ def test_every_shipped_scenario_loads_in_the_realistic_world_with_each_element_o
             got, mine = got[s], mine.get(s, {})
         assert got[key] == mine.get(key, value), dotted  # the world's value, unless the file sets the key
     assert set(WORLDS["realistic"]) == {k for e in WORLD_ELEMENTS.values() for k in e}
-    assert load_scenario(folder).world == "ideal"  # this release's default
+    assert load_scenario(folder).world == "realistic"  # every shipped scenario's world
+    assert scenario_to_dict(load_scenario(folder)) == flat
+    # --set world=ideal: every element's key at its section's default, unless the file sets it
+    ideal = scenario_to_dict(load_scenario(folder, ["world=ideal"]))
+    blank = scenario_to_dict(Scenario())
+    for dotted in WORLDS["realistic"]:
+        *secs, key = dotted.split(".")
+        got, mine, dflt = ideal, own, blank
+        for s in secs:
+            got, mine, dflt = got[s], mine.get(s, {}), dflt[s]
+        assert got[key] == mine.get(key, dflt[key]), dotted

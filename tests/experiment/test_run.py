@@ -54,10 +54,11 @@ def test_same_seed_identical_files_different_seed_differs(tmp_path, isolated_cac
 
 
 def test_lateral_process_runs_are_seeded_and_move_the_truth_across_the_lanes(tmp_path, isolated_cache):
-    a = _run(tmp_path, "la", "--set", "lateral.model=process")
-    b = _run(tmp_path, "lb", "--set", "lateral.model=process")
+    # the ideal world with the lateral process alone against the ideal world (no offsets)
+    a = _run(tmp_path, "la", "--set", "world=ideal", "--set", "lateral.model=process")
+    b = _run(tmp_path, "lb", "--set", "world=ideal", "--set", "lateral.model=process")
     assert (a / "vehicles.csv").read_bytes() == (b / "vehicles.csv").read_bytes()
-    none = pd.read_csv(_run(tmp_path, "ln") / "vehicles.csv")
+    none = pd.read_csv(_run(tmp_path, "ln", "--set", "world=ideal") / "vehicles.csv")
     wandered = pd.read_csv(a / "vehicles.csv")
     moved = ((wandered["x_m"] - none["x_m"]) ** 2 + (wandered["y_m"] - none["y_m"]) ** 2) ** 0.5
     assert 0.0 < moved.min() and moved.max() < 1.5  # the offsets of sigma 0.3 m, in every row
