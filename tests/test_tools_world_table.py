@@ -41,3 +41,12 @@ def test_the_table_compares_the_worlds_on_the_seeds_they_all_have(wt):
     text = wt.table(pd.DataFrame(rows), ["ideal", "realistic"])
     assert "| raw | ideal | 1 | 1.00 |" in text  # seeds 2 and 3 are the ideal world's alone: left out
     assert "| raw | realistic | 1 | 2.00 |" in text and "+1.00 (1 seed)" in text
+
+
+def test_the_figure_draws_every_case_from_the_cells(wt, tmp_path):
+    rows = [dict(world=w, case=c, row="ALL", mechanism=m, seed=s, rmse_m=r * s, p95_m=r, coverage95=0.9)
+            for c in ("a", "b") for w, r in [("ideal", 1.0), ("realistic", 2.0)] for m in ("raw", "icl")
+            for s in (1, 2)]
+    png = tmp_path / "world.png"
+    wt.figure(pd.DataFrame(rows), ["ideal", "realistic"], png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000

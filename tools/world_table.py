@@ -5,7 +5,7 @@ ellipse), with paired differences to the ideal world.
     python tools/world_table.py --out /tmp/world [--cases rush_hour,stationary24,...]
         [--worlds ideal,lateral,...,realistic] [--seeds 1-5] [--workers 1]
         [--ideal-runs OTHER]   # an earlier table's folder of ideal-world runs (consistency.py's)
-        [--table-only]
+        [--table-only] [--png FIGURE.png]   # RMSE and coverage per case, mechanism and world
 
 A world is ``ideal`` (``world = "ideal"``), ``realistic`` (``world = "realistic"``), or the
 name of one element of :data:`icl_sumo.scenario.WORLD_ELEMENTS` (the ideal world with that
@@ -83,6 +83,42 @@ def table(df: pd.DataFrame, worlds: list[str]) -> str:
     return "\n".join(lines)
 
 
+def figure(df: pd.DataFrame, worlds: list[str], png: Path) -> None:
+    """RMSE and coverage of the 95 % ellipse per case (a row of two panels), mechanism and
+    world (bars: means over the seeds every world of the case has, whiskers their 95 % t
+    interval); the dotted line on the coverage panels is 0.95."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [(k, d) for k, d in df.groupby(["case", "row"], sort=False)]
+    fig, axes = plt.subplots(len(groups), 2, figsize=(11, 2.6 * len(groups)), squeeze=False)
+    width = 0.8 / len(worlds)
+    for ((case, row), d), (ax_r, ax_c) in zip(groups, axes):
+        common = set.intersection(*[set(d[d.world == w].seed) for w in worlds if (d.world == w).any()])
+        d = d[d.seed.isin(common)]
+        mechs = list(dict.fromkeys(d.mechanism))
+        for k, w in enumerate(worlds):
+            for ax, col in ((ax_r, "rmse_m"), (ax_c, "coverage95")):
+                g = d[d.world == w].groupby("mechanism")[col]
+                mean, sd, n = g.mean().reindex(mechs), g.std(ddof=1).reindex(mechs), g.count().reindex(mechs)
+                half = stats.t.ppf(0.975, np.maximum(n - 1, 1)) * sd / np.sqrt(n)
+                ax.bar(np.arange(len(mechs)) + (k - (len(worlds) - 1) / 2) * width, mean, width,
+                       yerr=half.fillna(0), capsize=2, label=w)
+        title = case + ("" if row == "ALL" else f" ({row})") + f", {len(common)} seed(s)"
+        for ax, ylabel in ((ax_r, "RMSE [m]"), (ax_c, "coverage of the 95 % ellipse")):
+            ax.set_xticks(range(len(mechs)), mechs)
+            ax.set_ylabel(ylabel)
+            ax.set_title(title, fontsize=9)
+        ax_c.axhline(0.95, color="k", ls=":", lw=1)
+        ax_c.set_ylim(0, 1.05)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path)
@@ -93,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="measured seconds of every case (default: its own)")
     ap.add_argument("--ideal-runs", type=Path, default=None, help="a folder of ideal-world runs to reuse")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--png", type=Path, default=None, help="write the table's figure here too")
     a = ap.parse_args(argv)
     cases, worlds, seeds = a.cases.split(","), a.worlds.split(","), consistency.seed_list(a.seeds)
     unknown = [c for c in cases if c not in consistency.CASES]
@@ -117,6 +154,8 @@ def main(argv=None) -> int:
     text = table(df, worlds)
     (a.out / "table.md").write_text(text + "\n")
     print(text)
+    if a.png is not None:
+        figure(df, worlds, a.png)
     return 0
 
 
