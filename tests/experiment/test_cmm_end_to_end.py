@@ -21,9 +21,11 @@ CROSSROAD = PROJECT_ROOT / "scenarios" / "crossroad4"
 def _overall(tmp_path, seed: int, use_road: bool) -> dict:
     flag = "true" if use_road else "false"
     # the residual likelihood is off (the default): without the road the filter then has no
-    # information on the common error at all and must not beat the raw fix
+    # information on the common error at all and must not beat the raw fix. The ideal world:
+    # on an exact map the road takes most of the common error away (on the realistic world's
+    # map, 1.5 m off, it cannot: docs/results.md, "The ideal world and the realistic one")
     sc = load_scenario(CROSSROAD, [
-        f"seed={seed}", "sumo.duration_s=60.0", 'estimation.mechanisms=["raw", "centralized"]',
+        "world=ideal", f"seed={seed}", "sumo.duration_s=60.0", 'estimation.mechanisms=["raw", "centralized"]',
         f"estimation.road.enabled={flag}", "estimation.use_residual=false", "output.figures=false",
     ])
     out = run_scenario(sc, tmp_path / f"s{seed}-{use_road}", progress=False, log=lambda m: None)
