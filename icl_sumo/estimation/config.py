@@ -110,13 +110,26 @@ class RoadConfig:
     # Members of one filter on the same stretch of map share its offset; taken as
     # independent, n of them make the filter n times as sure of what is one offset (to it
     # the offset looks like a common error). On: each member's share of the map's variance
-    # is multiplied by the filter's members within map_error_length_m of it (weighted
-    # exp(-d / L)), so n members at one place carry the information of one. The count does
-    # not look at the lanes' directions (cars on crossing streets constrain different
-    # components of the offset), so it errs on the wide side.
+    # is multiplied by the filter's members around it, each weighted by the offsets'
+    # correlation at its distance (map_error_kernel, over map_error_length_m) and by cos^2
+    # of the angle between their nearest lanes (a car measures the offset across its lane:
+    # cars on crossing streets measure its two components), so n members at one place on
+    # one street carry the information of one.
     map_shared: bool = param(
         True, doc="with map_error_length_m > 0: members near each other share the map's offset (its variance "
                   "multiplied by their count); off: each member's offset independent",
+    )
+    # The correlation the filters assume between the map's offsets of two members at
+    # distance d, in the count of map_shared: the shapes network.map_error_kernel gives the
+    # field. A gaussian field is alike at short range (0.88 at L/2, 0.61 at L) where exp(-d / L)
+    # says 0.61 and 0.37: counted with the exponential, a queue of cars on a gaussian field
+    # counts its shared offset too often, and its standing cars' ellipses shrink (issue 25:
+    # decentralized coverage 0.70 standing in the rush hour, seed 1). The realistic world
+    # tells the filters the field's kernel, as it tells them its sigma and length.
+    map_error_kernel: str = param(
+        "exponential", choices=("exponential", "gaussian"),
+        doc="with map_shared: the correlation of two members' map offsets at distance d, exp(-d / L) "
+            "(exponential) or exp(-d^2 / 2 L^2) (gaussian), L = map_error_length_m",
     )
     # The lateral model: where a car is across its matched lane. "uniform" (the paper's):
     # anywhere in the lane, the likelihood the probability of being inside it (its sd

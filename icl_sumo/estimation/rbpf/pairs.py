@@ -116,14 +116,15 @@ def held_map_variance(config) -> float:
 
 
 def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float,
-                         heading_deg: np.ndarray | None = None) -> np.ndarray:
+                         heading_deg: np.ndarray | None = None, kernel: str = "exponential") -> np.ndarray:
     """``c [K]``: for each pair, the members of its filter ``pf[K]`` (itself included) that
-    share its stretch of map, ``sum_j exp(-|x_k - x_j| / length_m) cos^2(h_k - h_j)`` over
-    the filter's pairs at positions ``xy_m[K, 2]`` on lanes of directions
-    ``heading_deg[K]`` (a car measures the offset across its lane: two cars on one street
-    share it, two on crossing streets measure its two components; NaN or None: direction
-    unknown, counted whole). One padded ``[F', M, M]`` block (``M`` the largest member
-    count)."""
+    share its stretch of map, ``sum_j k(|x_k - x_j|) cos^2(h_k - h_j)`` over the filter's
+    pairs at positions ``xy_m[K, 2]`` on lanes of directions ``heading_deg[K]`` (a car
+    measures the offset across its lane: two cars on one street share it, two on crossing
+    streets measure its two components; NaN or None: direction unknown, counted whole);
+    ``k(d) = exp(-d / L)`` (``kernel = "exponential"``) or ``exp(-d^2 / 2 L^2)``
+    (``"gaussian"``), ``L = length_m``. One padded ``[F', M, M]`` block (``M`` the largest
+    member count)."""
     pf = np.asarray(pf, int)
     k = pf.size
     if k == 0:
@@ -136,7 +137,8 @@ def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float,
     pad = np.full((len(rows), int(cnt.max()), 2), np.nan)
     pad[frow, slot] = np.asarray(xy_m, float)
     d = np.hypot(pad[:, :, None, 0] - pad[:, None, :, 0], pad[:, :, None, 1] - pad[:, None, :, 1])  # [F', M, M]
-    w = np.exp(-d / float(length_m))  # (padding: NaN, not counted)
+    r = d / float(length_m)
+    w = np.exp(-0.5 * r * r) if kernel == "gaussian" else np.exp(-r)  # (padding: NaN, not counted)
     if heading_deg is not None:
         hp = np.full((len(rows), int(cnt.max())), np.nan)
         hp[frow, slot] = np.radians(np.asarray(heading_deg, float))
@@ -154,8 +156,9 @@ def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) 
     filter that takes their lanes as independent counts once per member: to the filter
     the shared offset looks like a common error, and ``n`` members make it ``n`` times as
     sure of it. Each member's share is discounted by the members around it
-    (:func:`map_neighbour_counts`, within ``map_error_length_m``, by the directions of
-    their nearest lanes in ``lane_map`` when given): ``M_k = map_sigma^2 c_k``, so that
+    (:func:`map_neighbour_counts`, by the offsets' correlation ``map_error_kernel`` over
+    ``map_error_length_m`` and the directions of their nearest lanes in ``lane_map`` when
+    given): ``M_k = map_sigma^2 c_k``, so that
     ``n`` members on one street carry the information of one (the inflation of correlated
     measurements by their count); members far apart, or on crossing streets, keep
     ``map_sigma^2``."""
@@ -168,7 +171,7 @@ def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) 
     if lane_map is not None and len(pf):
         xy = np.asarray(xy_m, float)
         head = lane_map.nearest(xy[:, 0], xy[:, 1], max_dist_m=config.road.match_max_dist_m).heading_deg
-    return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m, head)
+    return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m, head, config.road.map_error_kernel)
 
 
 def likelihood_map_sigma(config) -> float:

@@ -5,6 +5,8 @@ the fix error's share."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -144,6 +146,26 @@ def test_members_on_one_stretch_of_map_share_its_offset():
     c = map_neighbour_counts(pf, xy, 200.0, np.array([0.0, 180.0, 90.0, np.nan]))
     np.testing.assert_allclose(c, [3.0, 3.0, 2.0, 4.0], atol=1e-12)
 
+
+
+def test_the_count_follows_the_correlation_the_field_is_told_to_have():
+    """With the gaussian kernel (the field's default shape) members at L / 2 and L count
+    0.88 and 0.61 of one, not exp(-1/2) and exp(-1); the setting reaches the variances."""
+    pf = np.zeros(3, int)
+    xy = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]])
+    g = map_neighbour_counts(pf, xy, 200.0, kernel="gaussian")
+    e = map_neighbour_counts(pf, xy, 200.0)
+    k = np.exp(-0.5 * np.array([0.25, 1.0]))  # exp(-d^2 / 2 L^2) at L / 2, L
+    np.testing.assert_allclose(g, [1 + k[0] + k[1], 1 + 2 * k[0], 1 + k[0] + k[1]])
+    np.testing.assert_allclose(e, [1 + np.exp(-0.5) + np.exp(-1.0), 1 + 2 * np.exp(-0.5), 1 + np.exp(-0.5) + np.exp(-1.0)])
+    assert np.all(g > e)  # alike at short range: counted more often
+    cfg = _held_config()
+    cfg = replace(cfg, road=replace(cfg.road, map_error_kernel="gaussian"))
+    np.testing.assert_allclose(held_map_variances(cfg, pf, xy), 2.25 * g)
+    # far beyond L the gaussian field is independent sooner than the exponential one
+    far = np.array([[0.0, 0.0], [600.0, 0.0]])
+    assert map_neighbour_counts(np.zeros(2, int), far, 200.0, kernel="gaussian")[0] < \
+        map_neighbour_counts(np.zeros(2, int), far, 200.0)[0]
 
 def test_the_counts_take_the_directions_of_the_nearest_lanes(grid_lane_map):
     """On the grid's crossing: two cars on the east-west street and two on the north-south
