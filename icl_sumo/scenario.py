@@ -93,10 +93,12 @@ WORLD_ELEMENTS: dict[str, dict[str, Any]] = {
     # assumed buildings (network/streets.py STREET_CLASSES), NLOS reflections (gnss/canyon.py)
     # a map that is not the truth's geometry: a smooth displacement field between the lanes the
     # cars drive on and the filters' map (network/map_error.py; 1.5 m per axis, 200 m: the
-    # Safety Pilot recording's bound, docs/design.md), and the filters told its 1-sigma (a map's
-    # stated accuracy, not its draws: the road likelihood widened by it)
-    "map": {"network.map_error_sigma_m": 1.5, "network.map_error_length_m": 200.0,
-            "estimation.road.map_sigma_m": 1.5, "estimation.road.map_error_length_m": 200.0},
+    # Safety Pilot recording's bound, docs/design.md), and the filters told its 1-sigma, its
+    # length and its kernel (a map's stated accuracy, not its draws): they hold the offset
+    # along the road and count the neighbours who share it by the field's correlation
+    "map": {"network.map_error_sigma_m": 1.5, "network.map_error_length_m": 200.0, "network.map_error_kernel": "gaussian",
+            "estimation.road.map_sigma_m": 1.5, "estimation.road.map_error_length_m": 200.0,
+            "estimation.road.map_error_kernel": "gaussian"},
     # a channel that bursts and congests: a Gilbert-Elliott chain per link with the PDR curve as
     # its mean, delivery falling with the busy ratio of every packet's bytes (comms/congestion.py),
     # and icl's particle sets cut to what fits one DSRC packet (docs/design.md, "The channel")
