@@ -6,6 +6,7 @@ ellipse), with paired differences to the ideal world.
         [--worlds ideal,lateral,...,realistic] [--seeds 1-5] [--workers 1]
         [--ideal-runs OTHER]   # an earlier table's folder of ideal-world runs (consistency.py's)
         [--table-only] [--png FIGURE.png]   # RMSE and coverage per case, mechanism and world
+        [--also NAME=FOLDER ...]   # runs made elsewhere (e.g. an earlier commit's) as one more world
 
 A world is ``ideal`` (``world = "ideal"``), ``realistic`` (``world = "realistic"``), or the
 name of one element of :data:`icl_sumo.scenario.WORLD_ELEMENTS` (the ideal world with that
@@ -130,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ideal-runs", type=Path, default=None, help="a folder of ideal-world runs to reuse")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--png", type=Path, default=None, help="write the table's figure here too")
+    ap.add_argument("--also", action="append", default=[], metavar="NAME=FOLDER",
+                    help="a folder of runs made elsewhere (an earlier commit's, say) shown as world NAME; not run")
     a = ap.parse_args(argv)
     cases, worlds, seeds = a.cases.split(","), a.worlds.split(","), consistency.seed_list(a.seeds)
     unknown = [c for c in cases if c not in consistency.CASES]
@@ -145,7 +148,12 @@ def main(argv=None) -> int:
         jobs = [(w, c, s) for s in seeds for c in cases for w in worlds]
         with ThreadPoolExecutor(a.workers) as ex:
             list(ex.map(lambda j: consistency.run_one(j[1], j[2], folder[j[0]], sets[j[0]], a.duration), jobs))
+    also = dict(x.split("=", 1) for x in a.also if "=" in x)
+    if len(also) != len(a.also):
+        ap.error("--also takes NAME=FOLDER")
     parts = [consistency.cells(folder[w], cases, seeds).assign(world=w) for w in worlds]
+    parts += [consistency.cells(Path(f), cases, seeds).assign(world=n) for n, f in also.items()]
+    worlds = [*worlds[:1], *also, *worlds[1:]]  # the others beside the ideal world, before the table's own
     df = pd.concat([p for p in parts if not p.empty], ignore_index=True) if any(not p.empty for p in parts) else None
     if df is None:
         print("no runs yet")
