@@ -86,8 +86,8 @@ def table(df: pd.DataFrame, worlds: list[str]) -> str:
 
 def figure(df: pd.DataFrame, worlds: list[str], png: Path) -> None:
     """RMSE and coverage of the 95 % ellipse per case (a row of two panels), mechanism and
-    world (bars: means over the seeds every world of the case has, whiskers their 95 % t
-    interval); the dotted line on the coverage panels is 0.95."""
+    world (bars: means over the seeds every world of the case has; dots: each seed); the
+    dotted line on the coverage panels is 0.95."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,11 +102,13 @@ def figure(df: pd.DataFrame, worlds: list[str], png: Path) -> None:
         mechs = list(dict.fromkeys(d.mechanism))
         for k, w in enumerate(worlds):
             for ax, col in ((ax_r, "rmse_m"), (ax_c, "coverage95")):
-                g = d[d.world == w].groupby("mechanism")[col]
-                mean, sd, n = g.mean().reindex(mechs), g.std(ddof=1).reindex(mechs), g.count().reindex(mechs)
-                half = stats.t.ppf(0.975, np.maximum(n - 1, 1)) * sd / np.sqrt(n)
-                ax.bar(np.arange(len(mechs)) + (k - (len(worlds) - 1) / 2) * width, mean, width,
-                       yerr=half.fillna(0), capsize=2, label=w)
+                x = d[d.world == w]
+                pos = np.arange(len(mechs)) + (k - (len(worlds) - 1) / 2) * width
+                ax.bar(pos, x.groupby("mechanism")[col].mean().reindex(mechs), width, label=w)
+                # each seed a dot: the seeds differ mostly in the size of their common errors,
+                # which the worlds share (the table's paired differences cancel it)
+                at = pos[[mechs.index(m) for m in x.mechanism]]
+                ax.plot(at, x[col], "k.", ms=3)
         title = case + ("" if row == "ALL" else f" ({row})") + f", {len(common)} seed(s)"
         for ax, ylabel in ((ax_r, "RMSE [m]"), (ax_c, "coverage of the 95 % ellipse")):
             ax.set_xticks(range(len(mechs)), mechs)
