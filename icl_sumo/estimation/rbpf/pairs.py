@@ -169,8 +169,10 @@ def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) 
         return np.full(len(pf), m2)
     head = None
     if lane_map is not None and len(pf):
-        xy = np.asarray(xy_m, float)
-        head = lane_map.nearest(xy[:, 0], xy[:, 1], max_dist_m=config.road.match_max_dist_m).heading_deg
+        # one lane query per member position, not per pair: a vehicle is a member of many
+        # filters, at the same fix in each
+        pos, inv = np.unique(np.asarray(xy_m, float), axis=0, return_inverse=True)
+        head = lane_map.nearest(pos[:, 0], pos[:, 1], max_dist_m=config.road.match_max_dist_m).heading_deg[inv.ravel()]
     return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m, head, config.road.map_error_kernel)
 
 
