@@ -227,6 +227,15 @@ class ComputeConfig:
         True, doc="keep the members' stored states (mu, log_z, kept between updates) in float32: half their "
                   "memory; false: float64 (the former numbers to the bit)",
     )
+    # The lane-keeping mixture's terms (two densities, their log-sum, the moments) in
+    # float32 without branches or C-library calls (estimation/float32_math.py), 8 points at
+    # a time; about 1e-6 of each value from float64 (the lane query, the variance across the
+    # lane and the shift stay float64). docs/results.md, "Speed": the per-point cost and the
+    # accuracy over seeds with and without.
+    road_float32: bool = param(
+        True, doc="the road measurement's lane-keeping terms in float32, vectorised; false: float64 (the "
+                  "reference, the former numbers to the bit)",
+    )
     update_block_points: int = param(
         1 << 20, lo=1 << 10, hi=1 << 40,
         doc="the road measurement of an update runs in blocks of filters of at most about this many "

@@ -69,6 +69,7 @@ def road_settings(cfg) -> dict:
         heading_min_speed_mps=cfg.road.heading_min_speed_mps,
         heading_tol_deg=cfg.road.heading_tol_deg,
         compiled=cfg.compute.compiled_kernels,
+        float32=cfg.compute.road_float32,
     )
 
 
@@ -223,6 +224,7 @@ def road_measurement(
     compiled: bool = True,
     order: np.ndarray | None = None,
     row_order: np.ndarray | None = None,
+    float32: bool = False,
 ) -> RoadMeasurement:
     """The road likelihood and the conditioning of the position on it, for positions
     ``x_m, y_m`` ``[...]`` with predictive covariance ``cov_xy_m2[..., 2, 2]``
@@ -281,7 +283,9 @@ def road_measurement(
 
     ``compiled``: the lane scoring and the arithmetic after it in compiled loops
     (:mod:`.road_kernel`, :func:`icl_sumo.network.lane_kernels.score_groups`); False: the
-    numpy form below, the reference (equal to rounding).
+    numpy form below, the reference (equal to rounding). ``float32`` (with ``compiled``
+    and the gaussian lateral model): the terms of the grouped points in float32
+    (:func:`.road_kernel.mixture_pass32`, about 1e-6 of each value from the float64 form).
     """
     x = np.asarray(x_m, float)
     y = np.asarray(y_m, float)
@@ -298,7 +302,7 @@ def road_measurement(
     lateral = (int(gauss), float(lane_keeping_sigma_m), float(off_lane_weight), float(off_lane_sigma_m))
     if compiled and x.size:  # (no positions: the numpy form gives the empty arrays)
         return _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor,
-                                 min_sigma_m, map_sigma_m, order, row_order, lateral)
+                                 min_sigma_m, map_sigma_m, order, row_order, lateral, float32)
     if row_order is not None:  # the numpy form plans per position: the rows' values for each position
         lead = x.shape[:-1] + (1,)
         group = np.broadcast_to(_per_row(group, x.shape).reshape(lead), x.shape)
@@ -351,7 +355,7 @@ def _per_row(values, shape: tuple) -> np.ndarray:
 
 def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg, max_dist_m, floor: float,
                       min_sigma_m: float, map_sigma_m: float = 0.0, order=None, row_order=None,
-                      lateral=(0, 0.3, 0.0, 5.0)) -> RoadMeasurement:
+                      lateral=(0, 0.3, 0.0, 5.0), float32: bool = False) -> RoadMeasurement:
     """:func:`road_measurement` in compiled loops: the points of tight groups scored
     against their group's candidate lanes and measured in one pass
     (:func:`.road_kernel.measure_groups`, with :meth:`LaneMap.grouped_candidates`); the
@@ -385,7 +389,7 @@ def _measure_compiled(lane_map, x, y, cov_xy_m2, group, heading, heading_tol_deg
         if pts.size:
             measure_groups(plan.qx, plan.qy, pts, per_row, plan.g0, plan.g1, plan.c0, plan.c1, plan.cand,
                            *lane_map.kernel_columns, float(plan.lim), rows, inner, *settings, *outs,
-                           numba.get_num_threads())
+                           numba.get_num_threads(), int(float32))
         if plan.n_scored < n:  # spread-out groups (no direction: headed groups are always scored) and NaN points
             if per_row == 1:
                 left = np.ones(n, dtype=bool)

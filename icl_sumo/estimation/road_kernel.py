@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..network.lane_kernels import CELL_M, gather_rows, interleaved, interleaved_span, nearest_in_group
+from .float32_math import F, exp32, log32
 
 _SQRT1_2 = 0.7071067811865476
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -129,6 +130,57 @@ def _terms(ln, d, nx, ny, w, cxx, cxy, cyx, cyy, floor, min2, map2, gauss=0, kee
     return math.log(floor if lik <= floor else lik), 0.0, 0.0, 1.0, s, 0.0
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def mixture_pass32(d, var, width, n, lc_in, lc_off, map2, keep2, off2, log_floor, log_lik, gain, ratio, sigma):
+    """:func:`_mixture_terms` (with the floor of :func:`_terms`) for points ``0 <= i < n``
+    of float32 arrays, in float32 and without branches or C-library calls, so that the
+    loop runs 8 points at a time: the two components in the log domain (``la, lb``, their
+    log-sum with one :func:`.float32_math.exp32` and one ``log32``; no underflow to a
+    zero likelihood), the variance as the components' spread plus the square of their
+    means' difference (``r (1 - r) (m_in - m_off)^2``: no cancellation). ``d``: lateral
+    offset; ``var``: the variance across the lane (at least the floor's); ``width``: the
+    lane width, 0 where there is no lane (the floor); ``lc_in = log((1 - eps) /
+    sqrt(2 pi))``, ``lc_off = log(eps / sqrt(2 pi))`` (below -1e30 when ``eps = 0``).
+    Writes ``log_lik`` (``max(log(w tot), log_floor)``), ``gain`` ((m - d) / var, 0 at the
+    floor), ``ratio`` (in [1e-6, 1], 1 at the floor) and ``sigma`` (sqrt(var)). Agrees with
+    the float64 form to about 1e-6 of each value (tests)."""
+    lc_in = F(lc_in)
+    lc_off = F(lc_off)
+    map2 = F(map2)
+    keep2 = F(keep2)
+    off2 = F(off2)
+    log_floor = F(log_floor)
+    one = F(1.0)
+    half = F(0.5)
+    for i in range(n):
+        dd = d[i]
+        v = var[i]
+        w = width[i]
+        si = v + map2 + keep2
+        so = v + map2 + off2
+        d2 = dd * dd
+        la = lc_in - half * log32(si) - half * d2 / si
+        lb = lc_off - half * log32(so) - half * d2 / so
+        hi = max(la, lb)
+        e = exp32(-abs(la - lb))  # the smaller component over the larger, in (0, 1]
+        lt = hi + log32(one + e)
+        inv = one / (one + e)
+        r = inv if la >= lb else e * inv  # the in-lane component's share
+        ki = v / si
+        ko = v / so
+        mi = dd * (one - ki)
+        mo = dd * (one - ko)
+        md = -dd * (r * ki + (one - r) * ko)  # m - d, without the cancellation of m - d
+        dm = mi - mo
+        vv = r * (v * (one - ki)) + (one - r) * (v * (one - ko)) + r * (one - r) * dm * dm
+        ll = lt + log32(max(w, F(1e-30)))
+        use = (ll > log_floor) and (w > F(0.0))
+        log_lik[i] = ll if use else log_floor
+        gain[i] = md / v if use else F(0.0)
+        ratio[i] = min(max(vv / v, F(1e-6)), one) if use else one
+        sigma[i] = np.sqrt(v)
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out):
     """Write one position's terms ``t`` (:func:`_terms`), normal and lane to output row ``o``."""
@@ -170,10 +222,82 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny, seg_width, cov, cov_inner,
+               floor, min2, map2, keep2, eps, off2, log_lik, shift, normal, ratio, sigma, gain, lane_out):
+    """One group's measurement in float32 (:func:`measure_groups`' ``float32`` path): the
+    lane fields and the variance across the lane per point in float64 (as
+    :func:`_terms`), the mixture's terms by :func:`mixture_pass32` over the group, then the
+    shift ``P n g`` in float64 into output rows ``dest``. A point whose variance is not
+    finite and positive goes through :func:`_terms` (a NaN stays NaN, as in the
+    reference)."""
+    fd = np.empty(n, np.float32)
+    fv = np.empty(n, np.float32)
+    fw = np.empty(n, np.float32)
+    ll = np.empty(n, np.float32)
+    gg = np.empty(n, np.float32)
+    rr = np.empty(n, np.float32)
+    ss = np.empty(n, np.float32)
+    odd = np.zeros(n, np.bool_)
+    for i in range(n):
+        x = px[i]
+        y = py[i]
+        bs = sg[i]
+        o = dest[i]
+        r = o // cov_inner
+        dist = math.sqrt(d2[i])
+        if bs >= 0 and dist <= lim:
+            cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
+            ln = seg_lane[bs]
+            d = -dist if cross < 0 else dist
+            nx = seg_nx[bs]
+            ny = seg_ny[bs]
+            w = seg_width[bs]
+        else:
+            ln = -1
+            d = 0.0
+            nx = -1.0
+            ny = 0.0
+            w = 1.0
+        c = -nx
+        var = cov[r, 0, 0] * c * c - 2.0 * cov[r, 0, 1] * ny * c + cov[r, 1, 1] * ny * ny
+        var = min2 if var <= min2 else var
+        normal[o, 0] = nx
+        normal[o, 1] = ny
+        lane_out[o] = ln
+        fd[i] = d
+        fv[i] = var
+        fw[i] = w if ln >= 0 else 0.0
+        if not (math.isfinite(var) and var > 0.0):  # (no floor: min_sigma 0) the float64 form's inf / NaN
+            odd[i] = True
+            fv[i] = 1.0
+            t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2,
+                       1, keep2, eps, off2)
+            _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
+    c0 = 1.0 / math.sqrt(2.0 * math.pi)
+    lc_in = math.log((1.0 - eps) * c0)
+    lc_off = math.log(eps * c0) if eps > 0.0 else -1e37
+    mixture_pass32(fd, fv, fw, n, lc_in, lc_off, map2, keep2, off2, math.log(floor), ll, gg, rr, ss)
+    for i in range(n):
+        if odd[i]:
+            continue
+        o = dest[i]
+        r = o // cov_inner
+        nx = normal[o, 0]
+        ny = normal[o, 1]
+        g = np.float64(gg[i])
+        log_lik[o] = ll[i]
+        shift[o, 0] = (cov[r, 0, 0] * nx + cov[r, 0, 1] * ny) * g
+        shift[o, 1] = (cov[r, 1, 0] * nx + cov[r, 1, 1] * ny) * g
+        ratio[o] = rr[i]
+        sigma[o] = ss[i]
+        gain[o] = g
+
+
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, inv_len2, seg_lane, seg_nx, seg_ny,
                    seg_width, lim, cov, cov_inner, floor, min_sigma, map_sigma, gauss, keep_sigma, eps, off_sigma,
-                   log_lik, shift, normal, ratio, sigma, gain, lane_out, threads):
+                   log_lik, shift, normal, ratio, sigma, gain, lane_out, threads, float32=0):
     """The lane query and the measurement in one pass: for each group ``j`` its points, the
     finite ones of the rows ``rows[g0[j]:g1[j]]`` (row ``i``: the flat points ``i * inner ..
     i * inner + inner - 1`` of ``qx, qy`` and of the outputs; ``inner = 1``: ``rows`` are
@@ -185,7 +309,9 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
     columns as :attr:`icl_sumo.network.lanes.LaneMap.kernel_columns`. Non-finite points
     are left as they are. Groups run in parallel on ``threads`` threads, interleaved
     (:func:`icl_sumo.network.lane_kernels.interleaved`; each output row is written by one
-    group)."""
+    group). ``float32 = 1`` with the lane-keeping mixture (``gauss = 1``): the terms in
+    float32 by :func:`mixture_pass32`, 8 points at a time (the lane query, the variance
+    across the lane and the shift stay float64)."""
     min2 = min_sigma * min_sigma
     map2 = map_sigma * map_sigma
     keep2 = keep_sigma * keep_sigma
@@ -205,6 +331,11 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
         sg = np.empty(n, np.int64)
         tt = np.empty(n)
         nearest_in_group(px, py, 0, n, c0[j], c1[j], cand, ax, ay, dx, dy, inv_len2, CELL_M, d2, sg, tt)
+        if float32 and gauss:
+            _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny, seg_width, cov,
+                       cov_inner, floor, min2, map2, keep2, eps, off2, log_lik, shift, normal, ratio, sigma, gain,
+                       lane_out)
+            continue
         for i in range(n):
             x = px[i]
             y = py[i]

@@ -59,6 +59,38 @@ def test_compiled_road_measurement_equals_the_numpy_reference(annarbor_net, per_
     assert np.all(b.var_ratio[floor] == 1.0) and np.all(b.shift_m[floor] == 0.0)
 
 
+@pytest.mark.parametrize("lateral", [
+    dict(lateral_model="gaussian", off_lane_weight=0.3, off_lane_sigma_m=4.0),
+    dict(lateral_model="gaussian", lane_keeping_sigma_m=0.25, off_lane_weight=0.0, map_sigma_m=0.5),
+    dict(lateral_model="gaussian", off_lane_weight=0.2, off_lane_sigma_m=7.75),
+])
+def test_the_float32_terms_are_the_float64_reference_to_about_1e_6(annarbor_net, lateral):
+    """The lane-keeping terms in float32 (estimation.compute.road_float32, the default):
+    the same lanes and normals, every other field within ~1e-6 of the float64 reference
+    (the log-likelihood absolute, the others relative, or absolute near 0), at the floor no shift and no gain."""
+    lm = LaneMap.from_net(annarbor_net)
+    xy, cov, rng = _clouds(lm, seed=5, n_veh=120)
+    v = xy.shape[0]
+    kw = dict(floor=1e-3, max_dist_m=30.0, min_sigma_m=0.05, vel_mps=rng.normal(0, 6, (v, 1, 2)),
+              group=np.arange(v)[:, None], **lateral)
+    a = road_measurement(lm, xy[..., 0], xy[..., 1], cov[:, None], compiled=False, **kw)
+    b = road_measurement(lm, xy[..., 0], xy[..., 1], cov[:, None], compiled=True, float32=True, **kw)
+    np.testing.assert_array_equal(b.lane, a.lane)
+    np.testing.assert_array_equal(b.normal, a.normal)
+    for field, tol in (("log_lik", 3e-6), ("shift_m", 1e-5), ("var_ratio", 1e-5), ("sigma_m", 1e-6),
+                       ("gain_per_m", 1e-5)):
+        x, y = getattr(b, field), getattr(a, field)
+        ok = np.isfinite(y)
+        np.testing.assert_array_equal(np.isfinite(x), ok, err_msg=field)
+        # log_lik: absolute (a weight's relative error); the others relative, absolute near 0
+        err = np.abs(x[ok] - y[ok]) / np.maximum(np.abs(y[ok]), 1.0 if field == "log_lik" else 1e-2)
+        assert err.max() < tol, (field, err.max())
+    floor = a.log_lik <= np.log(1e-3) + 1e-12
+    assert floor.any() and (~floor).sum() > 0.1 * floor.size
+    np.testing.assert_allclose(b.log_lik[floor], np.log(1e-3), rtol=1e-6)
+    assert np.all(b.var_ratio[floor] == 1.0) and np.all(b.shift_m[floor] == 0.0) and np.all(b.gain_per_m[floor] == 0.0)
+
+
 def test_a_map_error_widens_the_lane_and_conditions_the_position_as_monte_carlo_does(annarbor_net):
     """The lane's true centre line ``e ~ N(0, map_sigma^2)`` across from the map's: the
     likelihood, the conditioned mean and the conditioned variance across the lane of a
@@ -116,9 +148,13 @@ def test_compiled_edge_cases_match_the_numpy_form(annarbor_net):
         with np.errstate(all="ignore"):
             a = road_measurement(lm, [[x0]], [[y0]], cov, compiled=False, **kw)
             b = road_measurement(lm, [[x0]], [[y0]], cov, compiled=True, **kw)
+            c = road_measurement(lm, [[x0]], [[y0]], cov, compiled=True, float32=True, lateral_model="gaussian", **kw)
+            d = road_measurement(lm, [[x0]], [[y0]], cov, compiled=False, lateral_model="gaussian", **kw)
         np.testing.assert_array_equal(b.lane, a.lane)
         for field in ("log_lik", "sigma_m"):
             np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9, equal_nan=True, err_msg=field)
+            # the float32 path hands such points to the float64 form
+            np.testing.assert_allclose(getattr(c, field), getattr(d, field), rtol=1e-9, equal_nan=True, err_msg=field)
 
 
 def test_rows_plan_gives_the_points_plan_answer_to_the_bit(annarbor_net):
