@@ -14,6 +14,8 @@ loop keeps them in registers, and :func:`condition_pairs_numpy` is its reference
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -374,3 +376,38 @@ def compact_rows(a: np.ndarray, src: np.ndarray) -> np.ndarray:
     if n and a.size:
         _compact(a.reshape(a.shape[0], -1), src)
     return a[:n]
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def neighbour_counts(starts, order, x, y, cos_h, sin_h, gaussian, inv_len, out):
+    """The count of :func:`icl_sumo.estimation.rbpf.pairs.map_neighbour_counts` in one pass
+    per filter: filter ``f``'s pairs are ``order[starts[f]:starts[f + 1]]``; for each pair
+    ``k`` of it ``out[k] = sum_j w(|x_k - x_j| inv_len) cos^2(h_k - h_j)`` over its pairs
+    ``j`` (itself included), ``w(r) = exp(-r^2 / 2)`` (``gaussian``) or ``exp(-r)``;
+    ``cos(h_k - h_j) = cos_h_k cos_h_j + sin_h_k sin_h_j`` (no trigonometry per pair of
+    pairs); a NaN direction counts whole, a NaN position is not counted (as the padded
+    numpy form's ``nansum``). Filters in parallel; no ``[F, M, M]`` block."""
+    for f in prange(starts.size - 1):
+        a = starts[f]
+        m = starts[f + 1] - a
+        fx = np.empty(m)  # the filter's pairs, contiguous
+        fy = np.empty(m)
+        fc = np.empty(m)
+        fs = np.empty(m)
+        for i in range(m):
+            k = order[a + i]
+            fx[i] = x[k]
+            fy[i] = y[k]
+            fc[i] = cos_h[k]
+            fs[i] = sin_h[k]
+        for i in range(m):
+            tot = 0.0
+            for j in range(m):
+                ex = fx[i] - fx[j]
+                ey = fy[i] - fy[j]
+                r2 = (ex * ex + ey * ey) * (inv_len * inv_len)
+                w = math.exp(-0.5 * r2) if gaussian else math.exp(-math.sqrt(r2))
+                al = fc[i] * fc[j] + fs[i] * fs[j]
+                w = w * (al * al if al == al else 1.0)  # a NaN direction: whole
+                tot += w if w == w else 0.0  # a NaN position: not counted
+            out[order[a + i]] = tot

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import IclError
-from ..state_kernels import compact_rows, gather_particles, predicted_states
+from ..state_kernels import compact_rows, gather_particles, neighbour_counts, predicted_states
 from .inputs import FixInput, satellite_mask
 
 
@@ -123,8 +123,27 @@ def map_neighbour_counts(pf: np.ndarray, xy_m: np.ndarray, length_m: float,
     measures the offset across its lane: two cars on one street share it, two on crossing
     streets measure its two components; NaN or None: direction unknown, counted whole);
     ``k(d) = exp(-d / L)`` (``kernel = "exponential"``) or ``exp(-d^2 / 2 L^2)``
-    (``"gaussian"``), ``L = length_m``. One padded ``[F', M, M]`` block (``M`` the largest
-    member count)."""
+    (``"gaussian"``), ``L = length_m``. Compiled, filter by filter
+    (:func:`..state_kernels.neighbour_counts`); :func:`map_neighbour_counts_numpy` is its
+    reference (equal to rounding)."""
+    pf = np.asarray(pf, int)
+    k = pf.size
+    if k == 0:
+        return np.zeros(0)
+    order = np.argsort(pf, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(pf[order]) != 0, True])
+    xy = np.asarray(xy_m, float)
+    h = np.full(k, np.nan) if heading_deg is None else np.radians(np.asarray(heading_deg, float))
+    out = np.empty(k)
+    neighbour_counts(starts, order, np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), np.cos(h),
+                     np.sin(h), kernel == "gaussian", 1.0 / float(length_m), out)
+    return out
+
+
+def map_neighbour_counts_numpy(pf: np.ndarray, xy_m: np.ndarray, length_m: float,
+                               heading_deg: np.ndarray | None = None, kernel: str = "exponential") -> np.ndarray:
+    """The reference of :func:`map_neighbour_counts`: one padded ``[F', M, M]`` block (``M``
+    the largest member count)."""
     pf = np.asarray(pf, int)
     k = pf.size
     if k == 0:

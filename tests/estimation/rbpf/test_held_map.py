@@ -20,6 +20,7 @@ from icl_sumo.estimation.rbpf.pairs import (
     held_map_variance,
     held_map_variances,
     map_neighbour_counts,
+    map_neighbour_counts_numpy,
     likelihood_map_sigma,
     rescaled_covariance,
     sqrtm_spd2,
@@ -166,6 +167,21 @@ def test_the_count_follows_the_correlation_the_field_is_told_to_have():
     far = np.array([[0.0, 0.0], [600.0, 0.0]])
     assert map_neighbour_counts(np.zeros(2, int), far, 200.0, kernel="gaussian")[0] < \
         map_neighbour_counts(np.zeros(2, int), far, 200.0)[0]
+
+@pytest.mark.parametrize("kernel", ["exponential", "gaussian"])
+def test_the_compiled_count_is_the_padded_numpy_reference(kernel):
+    """Filters of 1..40 members in no order, some positions and directions NaN: the same
+    counts to rounding, filter by filter."""
+    rng = np.random.default_rng(7)
+    pf = rng.permutation(np.repeat(np.arange(60), rng.integers(1, 41, 60)))
+    xy = rng.uniform(-800, 800, (pf.size, 2))
+    xy[rng.random(pf.size) < 0.03] = np.nan
+    head = rng.uniform(0, 360, pf.size)
+    head[rng.random(pf.size) < 0.1] = np.nan
+    for h in (None, head):
+        np.testing.assert_allclose(map_neighbour_counts(pf, xy, 250.0, h, kernel),
+                                   map_neighbour_counts_numpy(pf, xy, 250.0, h, kernel), rtol=1e-12, atol=1e-14)
+
 
 def test_the_counts_take_the_directions_of_the_nearest_lanes(grid_lane_map):
     """On the grid's crossing: two cars on the east-west street and two on the north-south
