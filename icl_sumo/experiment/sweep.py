@@ -230,6 +230,27 @@ def complete_problem(run_dir: Path) -> str | None:
     return None
 
 
+def worker_core_share() -> int | None:
+    """In a dask worker: the cores of its host over the task slots of all the workers on
+    that host (``os.cpu_count() // sum(nthreads)``, at least 1), so that the compiled
+    kernels of the runs that share a host do not oversubscribe it (two workers with
+    numba's default of every core each, on two cores, ran a sweep 0.89x as fast as one
+    worker: tools/bench_workers.py). None outside a worker, or when the scheduler does not
+    say (numba's default stays)."""
+    try:
+        from distributed import get_client, get_worker
+
+        me = get_worker()
+        info = get_client().scheduler_info()["workers"]
+    except Exception:  # not in a worker, or no scheduler to ask
+        return None
+    host = info.get(me.address, {}).get("host")
+    slots = sum(int(w.get("nthreads", 1)) for w in info.values() if w.get("host") == host) if host else 0
+    if slots <= 0:
+        return None
+    return max(1, (os.cpu_count() or 1) // slots)
+
+
 def _run_point_quietly(scenario_path: str, overrides: tuple[str, ...], point: SweepPoint, out_dir: str,
                        threads: int | None = None) -> tuple[str, str]:
     """:func:`_run_point` in a dask worker: ``("ok", folder)``, or ``("error", line)`` for
@@ -242,6 +263,8 @@ def _run_point_quietly(scenario_path: str, overrides: tuple[str, ...], point: Sw
     # tqdm's default lock is a multiprocessing one (a named semaphore); a worker stopped with
     # its sweep would leave it behind ("leaked semaphore objects"): one thread lock suffices here
     tqdm.set_lock(threading.RLock())
+    if threads is None:  # a cluster's worker: its share of its own host's cores
+        threads = worker_core_share()
     try:
         return "ok", _run_point(scenario_path, overrides, point, out_dir, threads)
     except IclError as exc:
@@ -580,7 +603,7 @@ def _run_dask(scenario_path, overrides, todo, out_dir, workers, scheduler, bar, 
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
-    threads = None  # a remote cluster's workers: numba's default there
+    threads = None  # a cluster's workers: each takes its share of its own host (worker_core_share)
     if scheduler:
         client = connect(scheduler)
     else:

@@ -261,3 +261,18 @@ def test_stopping_a_two_worker_sweep_marks_every_run_interrupted(tmp_path, isola
     assert statuses == {"pen1_seed1": "interrupted", "pen1_seed2": "interrupted"}, statuses
     for name in statuses:
         assert (out / name / "vehicles.csv").read_bytes().endswith(b"\n")
+
+
+def test_a_cluster_worker_takes_its_share_of_its_host_s_cores():
+    """Through a scheduler the runs' compiled kernels take cores // task slots on the
+    worker's host (two workers of one slot each on this host: half the cores each), not
+    numba's default of every core; outside a worker nothing is decided."""
+    from dask.distributed import Client, LocalCluster
+
+    from icl_sumo.experiment.sweep import worker_core_share
+
+    assert worker_core_share() is None
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0",
+                      silence_logs=40) as cluster, Client(cluster) as client:
+        got = client.gather([client.submit(worker_core_share, pure=False) for _ in range(2)])
+    assert got == [max(1, (os.cpu_count() or 1) // 2)] * 2
