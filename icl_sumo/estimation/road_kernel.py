@@ -239,12 +239,20 @@ def _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, s
     rr = np.empty(n, np.float32)
     ss = np.empty(n, np.float32)
     odd = np.zeros(n, np.bool_)
+    row = np.empty(n, np.int64)
+    lo = 0  # the covariance row of the last point and its span of outputs [lo, hi): points
+    hi = 0  # come in runs of one row, so the integer division (tens of cycles) is once a run
+    r = 0
     for i in range(n):
         x = px[i]
         y = py[i]
         bs = sg[i]
         o = dest[i]
-        r = o // cov_inner
+        if o < lo or o >= hi:
+            r = o // cov_inner
+            lo = r * cov_inner
+            hi = lo + cov_inner
+        row[i] = r
         dist = math.sqrt(d2[i])
         if bs >= 0 and dist <= lim:
             cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
@@ -282,7 +290,7 @@ def _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, s
         if odd[i]:
             continue
         o = dest[i]
-        r = o // cov_inner
+        r = row[i]
         nx = normal[o, 0]
         ny = normal[o, 1]
         g = np.float64(gg[i])
@@ -336,12 +344,18 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
                        cov_inner, floor, min2, map2, keep2, eps, off2, log_lik, shift, normal, ratio, sigma, gain,
                        lane_out)
             continue
+        lo = 0  # as in _measure32: one integer division per run of a covariance row
+        hi = 0
+        r = 0
         for i in range(n):
             x = px[i]
             y = py[i]
             bs = sg[i]
             o = dest[i]
-            r = o // cov_inner
+            if o < lo or o >= hi:
+                r = o // cov_inner
+                lo = r * cov_inner
+                hi = lo + cov_inner
             dist = math.sqrt(d2[i])
             if bs >= 0 and dist <= lim:
                 cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])

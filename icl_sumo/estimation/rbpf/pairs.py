@@ -167,7 +167,8 @@ def map_neighbour_counts_numpy(pf: np.ndarray, xy_m: np.ndarray, length_m: float
     return c[frow, slot]
 
 
-def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) -> np.ndarray | None:
+def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None,
+                       vehicle: np.ndarray | None = None) -> np.ndarray | None:
     """``M [K]`` [m^2] the map's variance per axis the states of pairs ``pf[K]`` (members
     at ``xy_m[K, 2]``) hold, or None when they hold none (:func:`held_map_variance` 0).
 
@@ -189,8 +190,14 @@ def held_map_variances(config, pf: np.ndarray, xy_m: np.ndarray, lane_map=None) 
     head = None
     if lane_map is not None and len(pf):
         # one lane query per member position, not per pair: a vehicle is a member of many
-        # filters, at the same fix in each
-        pos, inv = np.unique(np.asarray(xy_m, float), axis=0, return_inverse=True)
+        # filters, at the same fix in each (``vehicle[K]``, the pairs' vehicles, when given:
+        # the same positions found by their integer keys, not by sorting rows of floats)
+        xy = np.asarray(xy_m, float)
+        if vehicle is not None:
+            _, first, inv = np.unique(np.asarray(vehicle), return_index=True, return_inverse=True)
+            pos = xy[first]
+        else:
+            pos, inv = np.unique(xy, axis=0, return_inverse=True)
         head = lane_map.nearest(pos[:, 0], pos[:, 1], max_dist_m=config.road.match_max_dist_m).heading_deg[inv.ravel()]
     return m2 * map_neighbour_counts(pf, xy_m, config.road.map_error_length_m, head, config.road.map_error_kernel)
 
@@ -424,7 +431,7 @@ class PairStore:
         r_cov = fix_error_covariance(np.asarray(fix.cov_xy_m2, float)[pv], cfg)
         sats = satellite_mask(fix)[pv]
         # not None: the states hold the map's offset too (their sum), M [K] per pair
-        m2 = held_map_variances(cfg, pf, np.asarray(fix.xy_m, float)[pv], lane_map)
+        m2 = held_map_variances(cfg, pf, np.asarray(fix.xy_m, float)[pv], lane_map, vehicle=pv)
         cov = r_cov + m2[:, None, None] * np.eye(2) if m2 is not None else r_cov.copy()
         rho = np.zeros(k)
         gamma = None

@@ -200,6 +200,11 @@ def test_the_counts_take_the_directions_of_the_nearest_lanes(grid_lane_map):
     same = np.abs(np.cos(np.radians(head[:, None] - head[None, :]))) > 0.99
     assert same.sum(axis=1).tolist() == [2, 2, 2, 2]  # the two streets of the test
     np.testing.assert_allclose(m, 2.25 * 2.0, rtol=1e-3)  # (the distances: exp(-d / 1e6))
+    # the pairs' vehicles given (each vehicle a member of two filters): the same answer
+    pf, pv = np.array([0, 0, 0, 0, 1, 1, 1, 1]), np.array([0, 1, 2, 3, 3, 2, 1, 0])
+    cfg = _held_config(length_m=1e6)
+    np.testing.assert_array_equal(held_map_variances(cfg, pf, xy[pv], grid_lane_map, vehicle=pv),
+                                  held_map_variances(cfg, pf, xy[pv], grid_lane_map))
 
 
 def _measurement(rng, k, p):
