@@ -234,7 +234,7 @@ class ComputeConfig:
     # accuracy over seeds with and without.
     road_float32: bool = param(
         True, doc="the road measurement's lane-keeping terms in float32, vectorised; false: float64 (the "
-                  "reference, the former numbers to the bit)",
+                  "reference kernel)",
     )
     update_block_points: int = param(
         1 << 20, lo=1 << 10, hi=1 << 40,

@@ -675,9 +675,6 @@ class LaneMap:
         r = np.sqrt(r2) * (1 + 1e-9) + 1e-9
         d_c = np.sqrt(self._search(cx, cy, np.inf)[0])
         rad = np.minimum(d_c + 2.0 * r, lim + r) * (1 + 1e-9) + 1e-9
-        n_pieces = np.asarray(self._tree.query_ball_point(np.column_stack((cx, cy)), rad + self._half_m,
-                                                          workers=1, return_length=True)).reshape(-1)
-        fast = n_pieces <= int(max_pieces)
         head = None
         if heading_deg is not None:
             first = pts[starts[:-1]]
@@ -689,8 +686,15 @@ class LaneMap:
                 head = np.broadcast_to(hd.reshape(-1) if hd.ndim else hd, (n_rows,))[first]  # its first row's
             if not np.isfinite(head).any():
                 head = None
-            else:
-                fast |= np.isfinite(head)  # headed groups: candidates within reach, filtered
+        # headed groups always take the fast path (candidates within reach, filtered by
+        # direction); the others if their reach holds few enough pieces (counted only for them)
+        fast = np.ones(size.size, dtype=bool) if head is not None else np.zeros(size.size, dtype=bool)
+        unheaded = np.flatnonzero(~np.isfinite(head)) if head is not None else np.arange(size.size)
+        if unheaded.size:
+            n_pieces = np.asarray(self._tree.query_ball_point(np.column_stack((cx[unheaded], cy[unheaded])),
+                                                              rad[unheaded] + self._half_m, workers=1,
+                                                              return_length=True)).reshape(-1)
+            fast[unheaded] = n_pieces <= int(max_pieces)
         fast &= ~void
         general = pts[np.repeat(~fast, size)]  # flat indices of the spread-out groups' points
         fg = np.flatnonzero(fast)
