@@ -236,6 +236,16 @@ class ComputeConfig:
         True, doc="the road measurement's lane-keeping terms in float32, vectorised; false: float64 (the "
                   "reference kernel)",
     )
+    # The filter mechanisms (centralized, decentralized, icl) are independent within a step
+    # (each its own bank and generator), so at an update they run in threads side by side:
+    # numpy and the compiled kernels release the GIL, and the single-threaded numpy parts of
+    # one overlap the other's. Each mechanism's kernels then take its share of numba's
+    # threads. The answers are the same to the bit (tests).
+    mechanism_threads: int = param(
+        0, lo=0, hi=64,
+        doc="threads that step the filter mechanisms side by side at an update (0: one per core, at most one "
+            "per mechanism; 1: one after the other)",
+    )
     update_block_points: int = param(
         1 << 20, lo=1 << 10, hi=1 << 40,
         doc="the road measurement of an update runs in blocks of filters of at most about this many "

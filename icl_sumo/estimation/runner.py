@@ -134,6 +134,8 @@ class MechanismRunner:
                 mech.fix_error_tau_s = config.fix_error_tau_s if config.road.conditioning else 0.0
             self.mechanisms[name] = mech
         self._epoch = 0
+        self._pool = None  # the threads that step the filter mechanisms side by side (made at first use)
+        self._parallel_ok: bool | None = None  # whether numba's threading layer takes calls from several threads
         self._keys: dict = {}  # vehicle id -> its key (a hash), the same every epoch
         self._heading: dict = {}  # vehicle id -> (start of its current drive [s] or None, last direction driven [deg])
         self._last_prn: set = set()  # the satellites of the last update
@@ -221,8 +223,77 @@ class MechanismRunner:
             self._last_prn = set(inputs.prn.tolist())
         self._epoch += 1
         ctx = StepContext(inputs, fix, update)
-        out: dict[str, MechanismEstimate] = {}
-        for name, mech in self.mechanisms.items():
+        ctxs = {}
+        for name in self.mechanisms:
             own = links_by.get(name) if links_by else None
-            out[name] = mech.step(ctx if own is None else StepContext(dataclasses.replace(inputs, links=own), fix, update))
+            ctxs[name] = ctx if own is None else StepContext(dataclasses.replace(inputs, links=own), fix, update)
+        side = self._side_by_side(update)
+        futures = {}
+        if side:
+            pool, per = self._threads(len(side))
+            futures = {name: pool.submit(_step_in_thread, self.mechanisms[name], ctxs[name], per) for name in side}
+        out: dict[str, MechanismEstimate] = {}
+        for name, mech in self.mechanisms.items():  # (the caller's order; results as if one after the other)
+            out[name] = futures[name].result() if name in futures else mech.step(ctxs[name])
+        if update and self._parallel_ok is None:
+            self._parallel_ok = _threading_layer_is_safe()
         return StepEstimates(float(inputs.t_s), list(inputs.vehicle_ids), inputs.prn, update, out)
+
+    def _side_by_side(self, update: bool) -> list[str]:
+        """The filter mechanisms this step runs in threads side by side (none: one after the
+        other): at an update, with ``estimation.compute.mechanism_threads`` not 1, more than
+        one filter mechanism, and a numba threading layer that takes parallel calls from
+        several threads (known after the first update, which runs one after the other)."""
+        want = int(self.config.compute.mechanism_threads)
+        names = [n for n in self.mechanisms if registry.kind_of(n).filters]
+        if not update or want == 1 or len(names) < 2 or not self._parallel_ok:
+            return []
+        return names
+
+    def _threads(self, n_mechanisms: int):
+        """``(pool, numba threads per mechanism)``: ``mechanism_threads`` threads (0: as many
+        as numba has, at most one per mechanism), each mechanism's compiled kernels on its
+        share of numba's threads (the cores are not oversubscribed)."""
+        import numba
+
+        cores = int(numba.get_num_threads())
+        want = int(self.config.compute.mechanism_threads)
+        n = max(1, min(n_mechanisms, want if want > 0 else cores))
+        if self._pool is None or self._pool._max_workers != n:
+            self.close()
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="icl-mechanism")
+        return self._pool, max(1, cores // n)
+
+    def close(self) -> None:
+        """Stop the mechanisms' threads (if any; a later step starts them again)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self) -> None:
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+
+def _step_in_thread(mech, ctx: StepContext, numba_threads: int) -> MechanismEstimate:
+    """One mechanism's step in a pool thread, its compiled kernels on ``numba_threads``
+    (numba's thread count is per calling thread)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(int(numba_threads), numba.config.NUMBA_NUM_THREADS)))
+    return mech.step(ctx)
+
+
+def _threading_layer_is_safe() -> bool:
+    """Whether numba's threading layer (chosen at the first parallel call) takes parallel
+    calls from several threads at once: ``omp`` and ``tbb`` do; ``workqueue`` (numba's
+    fallback) aborts the process on them."""
+    import numba
+
+    try:
+        return numba.threading_layer() in ("omp", "tbb")
+    except ValueError:  # no parallel function has run yet
+        return False

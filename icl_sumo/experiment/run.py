@@ -669,6 +669,9 @@ def _loop(scenario: Scenario, inputs: RunInputs, out: Path, progress: bool, stat
     except BaseException:
         held.__exit__()
         raise  # already an ending (the run is interrupted or failed): a held signal adds nothing
+    finally:
+        if parts.estimators is not None:
+            parts.estimators.close()  # the mechanisms' threads (a step in flight ends first)
     held.__exit__()
     if held.pending:
         held.redeliver()  # acted on now: KeyboardInterrupt / Terminated, the run is interrupted

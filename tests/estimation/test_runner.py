@@ -72,6 +72,34 @@ def test_runner_reproducible_and_vehicles_leave_and_rejoin(grid_lane_map, town):
     assert np.all(np.isfinite(a[-1][1].by_mechanism["centralized"].x_m))
 
 
+def test_mechanisms_side_by_side_in_threads_give_the_same_answers_to_the_bit(grid_lane_map, town):
+    """estimation.compute.mechanism_threads: the filter mechanisms stepped in threads at
+    each update (0, the default; after the first update, once numba's threading layer is
+    known to take it) give what one after the other (1) gives; close() stops the threads."""
+    import dataclasses
+
+    sc, fixes = town
+    cfg = estimation_config(n_particles=50)
+    runs = {}
+    for threads in (1, 0, 2):
+        c = dataclasses.replace(cfg, compute=dataclasses.replace(cfg.compute, mechanism_threads=threads))
+        runs[threads] = _run(grid_lane_map, sc, fixes, c, seed=3, n=40, drop=(10, 20))
+    run0 = runs[0][0]
+    import numba
+
+    if numba.threading_layer() in ("omp", "tbb"):
+        assert run0._pool is not None  # they did run side by side
+    assert runs[1][0]._pool is None
+    for threads in (0, 2):
+        for (_, sa), (_, sb) in zip(runs[1][1], runs[threads][1]):
+            for m in sa.by_mechanism:
+                for field in ("x_m", "y_m", "bias_m", "ess"):
+                    assert np.array_equal(getattr(sa.by_mechanism[m], field), getattr(sb.by_mechanism[m], field),
+                                          equal_nan=True), (threads, m, field)
+    run0.close()
+    assert run0._pool is None
+
+
 def test_runner_update_every_holds_the_estimate(grid_lane_map, town):
     sc, fixes = town
     run, out = _run(grid_lane_map, sc, fixes, estimation_config(update_every=5, mechanisms=("raw", "decentralized")), n=40)
