@@ -240,11 +240,13 @@ class ComputeConfig:
     # (each its own bank and generator), so at an update they run in threads side by side:
     # numpy and the compiled kernels release the GIL, and the single-threaded numpy parts of
     # one overlap the other's. Each mechanism's kernels then take its share of numba's
-    # threads. The answers are the same to the bit (tests).
+    # threads. The answers are the same to the bit (tests). Only updates of at most
+    # update_block_points points per mechanism run so: two large ones at once would hold
+    # two updates' arrays (penetration 1.0: peak 1.67 -> 2.57 GB, a few percent faster).
     mechanism_threads: int = param(
         0, lo=0, hi=64,
-        doc="threads that step the filter mechanisms side by side at an update (0: one per core, at most one "
-            "per mechanism; 1: one after the other)",
+        doc="threads that step the filter mechanisms side by side at an update of at most update_block_points "
+            "points per mechanism (0: one per core, at most one per mechanism; 1: one after the other)",
     )
     update_block_points: int = param(
         1 << 20, lo=1 << 10, hi=1 << 40,

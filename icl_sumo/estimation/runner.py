@@ -227,7 +227,7 @@ class MechanismRunner:
         for name in self.mechanisms:
             own = links_by.get(name) if links_by else None
             ctxs[name] = ctx if own is None else StepContext(dataclasses.replace(inputs, links=own), fix, update)
-        side = self._side_by_side(update)
+        side = self._side_by_side(update, inputs)
         futures = {}
         if side:
             pool, per = self._threads(len(side))
@@ -239,16 +239,23 @@ class MechanismRunner:
             self._parallel_ok = _threading_layer_is_safe()
         return StepEstimates(float(inputs.t_s), list(inputs.vehicle_ids), inputs.prn, update, out)
 
-    def _side_by_side(self, update: bool) -> list[str]:
+    def _side_by_side(self, update: bool, inputs: EstimatorInput) -> list[str]:
         """The filter mechanisms this step runs in threads side by side (none: one after the
         other): at an update, with ``estimation.compute.mechanism_threads`` not 1, more than
-        one filter mechanism, and a numba threading layer that takes parallel calls from
-        several threads (known after the first update, which runs one after the other)."""
-        want = int(self.config.compute.mechanism_threads)
+        one filter mechanism, a numba threading layer that takes parallel calls from
+        several threads (known after the first update, which runs one after the other), and
+        an update small enough that its memory is not the concern: each mechanism's
+        (member, particle) points, about ``(vehicles + links) * particles``, within
+        ``compute.update_block_points`` (two updates at once at penetration 1.0 took the
+        peak from 1.67 to 2.57 GB for a few percent of speed; at 0.1 they are 1.3x as
+        fast)."""
+        cfg = self.config
+        want = int(cfg.compute.mechanism_threads)
         names = [n for n in self.mechanisms if registry.kind_of(n).filters]
         if not update or want == 1 or len(names) < 2 or not self._parallel_ok:
             return []
-        return names
+        points = (len(inputs.vehicle_ids) + inputs.links.n_links) * int(cfg.n_particles)
+        return names if points <= int(cfg.compute.update_block_points) else []
 
     def _threads(self, n_mechanisms: int):
         """``(pool, numba threads per mechanism)``: ``mechanism_threads`` threads (0: as many
