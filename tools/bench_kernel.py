@@ -8,8 +8,9 @@ Two steps:
    is decentralized or icl) with its lane map, as a pickle. The capture is real: the
    particle clouds, covariances, groups and directions of a running bank.
 2. ``--capture FILE``: time :func:`icl_sumo.estimation.mapmatch.road_measurement` on it,
-   compiled, on 1 and on 2 threads (``--threads``), median of ``--repeat`` calls, as ns per
-   point; the lane query alone (``LaneMap.grouped_candidates`` + the compiled scoring, no
+   compiled, float64 and float32 (``estimation.compute.road_float32``; a checkout without
+   it: float64 only), on 1 and on 2 threads (``--threads``), median of ``--repeat`` calls,
+   as ns per point; the lane query alone (``LaneMap.grouped_candidates`` + the compiled scoring, no
    terms) for the split; and each kernel's largest difference from the numpy reference
    (``compiled=False``) on a subset of ``--check`` rows (the reference is slow).
 
@@ -90,8 +91,12 @@ def bench(path: Path, threads: list[int], repeat: int, check: int) -> None:
     print(f"capture {path}: {n:,} points ({x.shape[0]:,} rows x {x.shape[1]}), lateral model {lateral}, "
           f"numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS} threads available")
 
-    def measure():
-        return road_measurement(lm, x, y, cov, **kw)
+    import inspect
+
+    has32 = "float32" in inspect.signature(road_measurement).parameters  # (older checkouts: float64 only)
+    variants = {"float64": dict(kw, float32=False) if has32 else kw}
+    if has32:
+        variants["float32"] = dict(kw, float32=True)
 
     def query():
         heading = None if kw.get("heading_deg") is None else np.asarray(kw["heading_deg"]).reshape(-1)
@@ -101,19 +106,24 @@ def bench(path: Path, threads: list[int], repeat: int, check: int) -> None:
 
     for t in threads:
         numba.set_num_threads(t)
-        tm = _median_time(measure, repeat)
         tq = _median_time(query, repeat)
-        print(f"  {t} thread{'s' if t > 1 else ''}: road measurement {tm * 1e3:.0f} ms = {tm / n * 1e9:.1f} ns per point "
-              f"(the lane plan alone, candidates per group: {tq * 1e3:.0f} ms = {tq / n * 1e9:.1f} ns per point)")
+        for name, vkw in variants.items():
+            tm = _median_time(lambda: road_measurement(lm, x, y, cov, **vkw), repeat)
+            print(f"  {t} thread{'s' if t > 1 else ''}, {name}: road measurement {tm * 1e3:.0f} ms = "
+                  f"{tm / n * 1e9:.1f} ns per point")
+        print(f"  {t} thread{'s' if t > 1 else ''}: the lane plan alone (candidates per group) {tq * 1e3:.0f} ms = "
+              f"{tq / n * 1e9:.1f} ns per point")
     numba.set_num_threads(max(threads))
     sub = _subset(cap, check)
     ref = road_measurement(sub["lane_map"], sub["x"], sub["y"], sub["cov"], **{**sub["kw"], "compiled": False})
-    new = road_measurement(sub["lane_map"], sub["x"], sub["y"], sub["cov"], **sub["kw"])
-    same_lane = float(np.mean(ref.lane == new.lane))
-    dl = np.nanmax(np.abs(ref.log_lik - new.log_lik))
-    ds = np.nanmax(np.abs(ref.shift_m - new.shift_m)) if hasattr(ref, "shift_m") else np.nanmax(np.abs(ref[1] - new[1]))
-    print(f"  against the numpy reference ({sub['x'].size:,} points): same lane {same_lane:.6f}, "
-          f"largest |d log-likelihood| {dl:.2e}, largest |d shift| {ds:.2e} m")
+    for name in variants:
+        vkw = dict(sub["kw"], float32=name == "float32") if has32 else sub["kw"]
+        new = road_measurement(sub["lane_map"], sub["x"], sub["y"], sub["cov"], **vkw)
+        same_lane = float(np.mean(ref.lane == new.lane))
+        dl = np.nanmax(np.abs(ref.log_lik - new.log_lik))
+        ds = np.nanmax(np.abs(ref.shift_m - new.shift_m))
+        print(f"  {name} against the numpy reference ({sub['x'].size:,} points): same lane {same_lane:.6f}, "
+              f"largest |d log-likelihood| {dl:.2e}, largest |d shift| {ds:.2e} m")
 
 
 def main() -> None:
