@@ -4,7 +4,8 @@ Each case is one ``python -m icl_sumo run`` in its own process, one after the ot
 two at once: they would share the two cores), from the cached warm-up. Per case it prints
 the simulated and measured wall time (``measured_wall_s`` of the manifest: the measured
 period, without start-up and figures), the ratio to the SUMO-alone case of the same
-scenario (penetration 0: SUMO, the stepping loop and nothing else), the stage shares
+scenario (case penetration 0: SUMO, the stepping loop and the raw fix of one vehicle in a
+thousand, as a run of penetration 0 is refused), the stage shares
 (estimators / GNSS / SUMO, from the manifest's ``time_share``) and the process's peak
 memory (``ru_maxrss`` of that child alone, from ``os.wait4``; since 9d8be89 a run resets the
 kernel's high-water mark at its start, so this is the peak from the run's start on, warm-up
@@ -41,6 +42,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CASES = ("0:120", "0.1:120", "0.1:120:every=1", "0.3:60", "1.0:30")
+SUMO_ALONE_PENETRATION = 0.001  # case "0": one vehicle in a thousand, raw fixes only (see run_case)
 
 
 def parse_case(text: str) -> tuple[float, float, int | None]:
@@ -62,8 +64,14 @@ def parse_case(text: str) -> tuple[float, float, int | None]:
 def run_case(code: Path, scenario: str, out: Path, pen: float, dur: float, every: int | None, seed: int,
              sets: list[str]) -> dict:
     """One run in a child process; returns its manifest figures and peak memory."""
+    # "SUMO alone": a run refuses penetration 0 (it would measure nothing, since 9ae5a0e), so
+    # the case connects one vehicle in a thousand with the raw fix alone (no filters, no
+    # channel load): SUMO, the stepping loop, and the GNSS of about one car
+    alone = pen == 0
     cmd = [sys.executable, "-m", "icl_sumo", "run", scenario, "--out", str(out), "--duration", f"{dur:g}",
-           "--penetration", f"{pen:g}", "--seed", str(seed), "--no-progress"]
+           "--penetration", f"{SUMO_ALONE_PENETRATION if alone else pen:g}", "--seed", str(seed), "--no-progress"]
+    if alone:
+        cmd += ["--set", 'estimation.mechanisms=["raw"]']
     if every is not None:
         cmd += ["--set", f"estimation.update_every={every}"]
     for s in sets:
