@@ -222,6 +222,31 @@ def road_terms(lane, lateral, heading, width, dest, cov, inner, floor, min_sigma
         _put(o, t, nx, ny, lane[i], log_lik, shift, normal, ratio, sigma, gain, lane_out)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _row_of(o, inner, r, lo, hi):
+    """``(row, lo, hi)`` of output ``o``, rows of ``inner`` outputs: the last row ``r`` with
+    its span ``[lo, hi)`` when ``o`` is in it, else ``o // inner`` (points come in runs of
+    one row, so the integer division, tens of cycles, is once a run)."""
+    if o < lo or o >= hi:
+        r = o // inner
+        lo = r * inner
+        hi = lo + inner
+    return r, lo, hi
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _lane_fields(x, y, bs, d2, lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny, seg_width):
+    """The lane fields of point ``(x, y)`` whose nearest segment is ``bs`` at squared
+    distance ``d2`` (:func:`icl_sumo.network.lanes.LaneMap._fields`' arithmetic): ``(lane,
+    signed lateral offset, normal x, normal y, width)``; no lane (-1, 0, -1, 0, 1) when
+    there is no segment within ``lim``."""
+    dist = math.sqrt(d2)
+    if bs >= 0 and dist <= lim:
+        cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
+        return seg_lane[bs], (-dist if cross < 0 else dist), seg_nx[bs], seg_ny[bs], seg_width[bs]
+    return -1, 0.0, -1.0, 0.0, 1.0
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny, seg_width, cov, cov_inner,
                floor, min2, map2, keep2, eps, off2, log_lik, shift, normal, ratio, sigma, gain, lane_out):
@@ -240,33 +265,15 @@ def _measure32(px, py, n, sg, d2, dest, lim, ax, ay, dx, dy, seg_lane, seg_nx, s
     ss = np.empty(n, np.float32)
     odd = np.zeros(n, np.bool_)
     row = np.empty(n, np.int64)
-    lo = 0  # the covariance row of the last point and its span of outputs [lo, hi): points
-    hi = 0  # come in runs of one row, so the integer division (tens of cycles) is once a run
+    lo = 0  # the covariance row of the last point and its span of outputs [lo, hi) (_row_of)
+    hi = 0
     r = 0
     for i in range(n):
-        x = px[i]
-        y = py[i]
-        bs = sg[i]
         o = dest[i]
-        if o < lo or o >= hi:
-            r = o // cov_inner
-            lo = r * cov_inner
-            hi = lo + cov_inner
+        r, lo, hi = _row_of(o, cov_inner, r, lo, hi)
         row[i] = r
-        dist = math.sqrt(d2[i])
-        if bs >= 0 and dist <= lim:
-            cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
-            ln = seg_lane[bs]
-            d = -dist if cross < 0 else dist
-            nx = seg_nx[bs]
-            ny = seg_ny[bs]
-            w = seg_width[bs]
-        else:
-            ln = -1
-            d = 0.0
-            nx = -1.0
-            ny = 0.0
-            w = 1.0
+        ln, d, nx, ny, w = _lane_fields(px[i], py[i], sg[i], d2[i], lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny,
+                                        seg_width)
         c = -nx
         var = cov[r, 0, 0] * c * c - 2.0 * cov[r, 0, 1] * ny * c + cov[r, 1, 1] * ny * ny
         var = min2 if var <= min2 else var
@@ -348,28 +355,10 @@ def measure_groups(qx, qy, rows, inner, g0, g1, c0, c1, cand, ax, ay, dx, dy, in
         hi = 0
         r = 0
         for i in range(n):
-            x = px[i]
-            y = py[i]
-            bs = sg[i]
             o = dest[i]
-            if o < lo or o >= hi:
-                r = o // cov_inner
-                lo = r * cov_inner
-                hi = lo + cov_inner
-            dist = math.sqrt(d2[i])
-            if bs >= 0 and dist <= lim:
-                cross = dx[bs] * (y - ay[bs]) - dy[bs] * (x - ax[bs])
-                ln = seg_lane[bs]
-                d = -dist if cross < 0 else dist
-                nx = seg_nx[bs]
-                ny = seg_ny[bs]
-                w = seg_width[bs]
-            else:
-                ln = -1
-                d = 0.0
-                nx = -1.0
-                ny = 0.0
-                w = 1.0
+            r, lo, hi = _row_of(o, cov_inner, r, lo, hi)
+            ln, d, nx, ny, w = _lane_fields(px[i], py[i], sg[i], d2[i], lim, ax, ay, dx, dy, seg_lane, seg_nx, seg_ny,
+                                            seg_width)
             t = _terms(ln, d, nx, ny, w, cov[r, 0, 0], cov[r, 0, 1], cov[r, 1, 0], cov[r, 1, 1], floor, min2, map2,
                        gauss, keep2, eps, off2)
             _put(o, t, nx, ny, ln, log_lik, shift, normal, ratio, sigma, gain, lane_out)
