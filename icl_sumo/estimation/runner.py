@@ -135,6 +135,7 @@ class MechanismRunner:
             self.mechanisms[name] = mech
         self._epoch = 0
         self._pool = None  # the threads that step the filter mechanisms side by side (made at first use)
+        self._pool_size = 0
         self._parallel_ok: bool | None = None  # whether numba's threading layer takes calls from several threads
         self._keys: dict = {}  # vehicle id -> its key (a hash), the same every epoch
         self._heading: dict = {}  # vehicle id -> (start of its current drive [s] or None, last direction driven [deg])
@@ -266,11 +267,12 @@ class MechanismRunner:
         cores = int(numba.get_num_threads())
         want = int(self.config.compute.mechanism_threads)
         n = max(1, min(n_mechanisms, want if want > 0 else cores))
-        if self._pool is None or self._pool._max_workers != n:
+        if self._pool is None or self._pool_size != n:
             self.close()
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="icl-mechanism")
+            self._pool_size = n
         return self._pool, max(1, cores // n)
 
     def close(self) -> None:
@@ -294,13 +296,14 @@ def _step_in_thread(mech, ctx: StepContext, numba_threads: int) -> MechanismEsti
     return mech.step(ctx)
 
 
-def _threading_layer_is_safe() -> bool:
+def _threading_layer_is_safe() -> bool | None:
     """Whether numba's threading layer (chosen at the first parallel call) takes parallel
     calls from several threads at once: ``omp`` and ``tbb`` do; ``workqueue`` (numba's
-    fallback) aborts the process on them."""
+    fallback) aborts the process on them. None while no parallel function has run (an
+    update without pairs): asked again at the next update."""
     import numba
 
     try:
         return numba.threading_layer() in ("omp", "tbb")
     except ValueError:  # no parallel function has run yet
-        return False
+        return None
