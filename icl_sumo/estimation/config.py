@@ -256,6 +256,25 @@ class ComputeConfig:
 
 
 @dataclass(frozen=True)
+class AdaptiveConfig:
+    """Each filter's particle count adapted to its posterior (``[estimation.adaptive]``):
+    KLD-sampling (Fox 2003) at each resampling, over bins of the position shift the
+    particles give the filter's first member, in ``levels`` counts up to n_particles
+    (:mod:`icl_sumo.estimation.rbpf.particle_count`). Off by default: docs/results.md,
+    "Issue 26": its accuracy against fixed counts."""
+
+    enabled: bool = param(False, doc="adapt each filter's particle count to its posterior at every resampling (KLD-sampling)")
+    # Fox 2003 bounds the KL distance between the sample's histogram and the posterior's by
+    # epsilon with probability 1 - delta (z_quantile = z_{1-delta}; 2.326: delta = 0.01).
+    # Ours: a filter whose own position posterior fills 2 / 5 / 10 bins of 0.5 m gets
+    # 22 / 45 / 73 particles with epsilon = 0.15 (then the next level up).
+    epsilon: float = param(0.15, lo=1e-4, hi=10.0, doc="KLD-sampling's bound on the KL distance (Fox 2003's epsilon)")
+    z_quantile: float = param(2.326, lo=0.0, hi=10.0, doc="the standard normal quantile z_(1-delta) of the bound (2.326: delta = 0.01)")
+    bin_m: float = param(0.5, lo=1e-3, hi=100.0, doc="side of the bins of the first member's position shift [m]")
+    levels: int = param(4, lo=1, hi=1000, doc="the counts a filter may hold: n_particles * (1..levels) / levels")
+
+
+@dataclass(frozen=True)
 class EstimationConfig:
     """Cooperative map matching: which mechanisms run and how their RBPFs are set up."""
 
@@ -366,6 +385,7 @@ class EstimationConfig:
     road: RoadConfig = field(default_factory=RoadConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     compute: ComputeConfig = field(default_factory=ComputeConfig)
+    adaptive: AdaptiveConfig = field(default_factory=AdaptiveConfig)
 
     def __post_init__(self) -> None:
         # a list from TOML or the caller becomes the tuple the frozen dataclass holds
@@ -376,6 +396,9 @@ class EstimationConfig:
             if name in self.mechanisms[:i]:
                 raise ConfigError(f"estimation.mechanisms = {list(self.mechanisms)!r} lists {name!r} twice; list each "
                                   f"mechanism once")
+        if self.adaptive.enabled and self.filter_kind == "exact":
+            raise ConfigError("estimation.adaptive.enabled = true needs the fast filters (estimation.filter_kind = "
+                              "'exact' holds a fixed count); fix: set filter_kind = 'fast' or adaptive.enabled = false")
 
 
 def _check_own_particles(section: str, n: int) -> None:

@@ -98,6 +98,8 @@ class FastFilters:
     def __init__(self, config: EstimationConfig, lane_map, rng: np.random.Generator) -> None:
         self.bank = FastRbpfBank(config, lane_map, rng)
         self._t_last: float | None = None
+        #: per update ``(t_s, filters, particles)``: the filters updated and their particles in all
+        self.particle_log: list[tuple[float, int, int]] = []
 
     @property
     def bursts(self) -> int:
@@ -111,6 +113,8 @@ class FastFilters:
         bank.set_satellites(fix.prn, fix.prior_sigma_m, fix.prior_tau_s)
         bank.set_filters(plan.keys, parents)
         res = bank.step(dt, plan.pair_filter, plan.pair_vehicle, fix, fusion=plan.fusion)
+        if res.particles is not None:
+            self.particle_log.append((float(t_s), int(res.particles.size), int(res.particles.sum())))
         v = fix.n_vehicles
         xy = np.full((v, 2), np.nan)
         cov = np.full((v, 2, 2), np.nan)

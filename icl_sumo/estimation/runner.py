@@ -187,9 +187,26 @@ class MechanismRunner:
         return out
 
     def diagnostics(self) -> dict:
-        """Per filter mechanism what its filters did so far: ``{name: {"bursts": n}}``."""
-        return {name: {"bursts": int(m.filters.bursts)} for name, m in self.mechanisms.items()
-                if hasattr(m, "filters")}
+        """Per filter mechanism what its filters did so far: ``{name: {"bursts": n}}``, and
+        for the fast filters ``"particles_per_filter"``, the mean particle count of a filter
+        over the updates (``estimation.adaptive``: what KLD-sampling gave them; else the
+        fixed count)."""
+        out = {}
+        for name, m in self.mechanisms.items():
+            if not hasattr(m, "filters"):
+                continue
+            out[name] = {"bursts": int(m.filters.bursts)}
+            log = getattr(m.filters, "particle_log", None)
+            if log:
+                f = sum(r[1] for r in log)
+                out[name]["particles_per_filter"] = round(sum(r[2] for r in log) / f, 2) if f else None
+        return out
+
+    def particle_series(self) -> dict:
+        """Per fast filter mechanism its updates' ``(t_s, filters, particles)`` (the filters
+        updated and their particles in all)."""
+        return {name: list(m.filters.particle_log) for name, m in self.mechanisms.items()
+                if getattr(getattr(m, "filters", None), "particle_log", None)}
 
     def will_update(self) -> bool:
         """Whether the next :meth:`step` updates the filters (else they hold their estimates)."""

@@ -758,6 +758,8 @@ def _steps(scenario: Scenario, parts: "RunComponents", frame: GeoFrame, out: Pat
             _closing_part(stats, "host.csv", lambda: _host_outputs(parts.truth, out, stats))
             if parts.estimators is not None:
                 _closing_part(stats, "filters", lambda: setattr(stats, "filters", parts.estimators.diagnostics()))
+                if scenario.estimation.adaptive.enabled:
+                    _closing_part(stats, "particles.csv", lambda: _particle_table(parts.estimators, out))
                 _closing_part(stats, "dsrc.csv", lambda: setattr(
                     stats, "dsrc", _channel_report(scenario, parts.channel, out, max(stats.n_sats, 4))))
 
@@ -767,6 +769,15 @@ def _host_outputs(truth, out: Path, stats: "LoopStats") -> None:
     if isinstance(truth, HostReplay):
         atomic_write_csv(out / "host.csv", truth.table())
         stats.host = truth.report()
+
+
+def _particle_table(estimators, out: Path) -> None:
+    """``particles.csv`` (``estimation.adaptive``): per filter mechanism and update, the
+    filters updated, their particles in all and per filter."""
+    rows = [(t, name, f, n, round(n / f, 2) if f else float("nan"))
+            for name, log in estimators.particle_series().items() for t, f, n in log]
+    atomic_write_csv(out / "particles.csv", pd.DataFrame(
+        rows, columns=["t_s", "mechanism", "filters", "particles", "particles_per_filter"]))
 
 
 def _closing_part(stats: "LoopStats", name: str, write: Callable[[], None]) -> None:

@@ -41,6 +41,8 @@ class BankStep:
         without road conditioning): the pair's position is ``xy_i - G_i C_hat - this``.
     pair_cov_m2: ``[K, 2, 2]`` the covariance of that position (the particles' spread
         plus the conditioned fix-error covariance; without conditioning the fix's own).
+    particles: ``[F]`` each filter's particle count after the step (``P``, or with
+        ``estimation.adaptive`` what KLD-sampling gave it), or None.
     """
 
     bias_m: np.ndarray
@@ -49,6 +51,7 @@ class BankStep:
     resampled: np.ndarray
     pair_error_m: np.ndarray | None = None
     pair_cov_m2: np.ndarray | None = None
+    particles: np.ndarray | None = None
 
 
 class _StateField:
@@ -95,6 +98,7 @@ class FastRbpfBank:
         self.last_pairs: tuple[np.ndarray, np.ndarray] | None = None
         self.fit = np.zeros(0)
         self.ambiguous = np.zeros(0, dtype=bool)
+        self._shift: np.ndarray | None = None  # [F, P, 2] the last update's first-member shifts (adaptive)
 
     # -- the state ------------------------------------------------------------------------
     keys = _StateField()  #: the filters' keys in row order
@@ -164,7 +168,8 @@ class FastRbpfBank:
     def pair_order(self, pair_filter, pair_vehicle, fix: FixInput) -> np.ndarray | None:
         """The order in which :meth:`update` takes pairs ``(pair_filter[K],
         pair_vehicle[K])``, or None when they are in it already (:func:`.road.order_and_spans`)."""
-        return order_and_spans(self.config, self.n_particles, pair_filter, pair_vehicle, fix)[0]
+        counts = self.state.counts() if self.state.adaptive() else None
+        return order_and_spans(self.config, self.n_particles, pair_filter, pair_vehicle, fix, counts)[0]
 
     def update(self, pair_filter, pair_vehicle, fix: FixInput, states: PairStates | None = None) -> np.ndarray:
         """Weight every filter by its members' likelihoods; returns ESS ``[F]``.
@@ -179,6 +184,7 @@ class FastRbpfBank:
         """
         self.last_pairs = None
         res = update(self.state, self.pairs, self.config, self.lane_map, pair_filter, pair_vehicle, fix, states)
+        self._shift = res.shift_m
         if res.pairs is not None:
             self.fit, self.last_pairs, self.ambiguous = res.fit, res.pairs, res.ambiguous
         return res.ess
@@ -189,8 +195,15 @@ class FastRbpfBank:
 
     def resample_if_needed(self) -> np.ndarray:
         """Systematic resampling of the filters whose ESS < threshold; returns the mask ``[F]``
-        (:func:`.resampling.resample_filters`; the stored members' states follow)."""
-        return resample_filters(self.state, self.pairs, self.config.resample_ess_fraction, self.rng)
+        (:func:`.resampling.resample_filters`; the stored members' states follow). With
+        ``estimation.adaptive`` a resampled filter takes the count KLD-sampling gives it
+        over the last update's shifts."""
+        adaptive = self.config.adaptive if self.config.adaptive.enabled else None
+        shift, self._shift = self._shift, None
+        if shift is not None and shift.shape[0] != self.n_filters:
+            shift = None
+        return resample_filters(self.state, self.pairs, self.config.resample_ess_fraction, self.rng,
+                                adaptive, shift)
 
     def fuse(self, dest_row, src_row, count, sent: int = 0, states=None, pair_filter=None) -> None:
         """ICL fusion: the particles of filters ``dest`` drawn from the sets of ``src``
@@ -242,7 +255,7 @@ class FastRbpfBank:
             pcov = None if pcov is None else pcov[inv]
             self.last_pairs = None if self.last_pairs is None else (err, pcov)
             self.ambiguous = self.ambiguous[inv] if len(self.ambiguous) == order.size else self.ambiguous
-        return BankStep(mean, cov, ess, resampled, err, pcov)
+        return BankStep(mean, cov, ess, resampled, err, pcov, self.state.counts().copy())
 
     # -- positions ------------------------------------------------------------------------
     @staticmethod

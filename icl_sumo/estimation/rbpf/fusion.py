@@ -9,6 +9,7 @@ import numpy as np
 
 from ...errors import IclError
 from .pairs import PairStates, PairStore, reorder_states
+from .particle_count import padded_log_weights, padded_slots, scale_counts
 from .resampling import systematic_draws, systematic_indices
 from .state import BankState
 
@@ -31,7 +32,9 @@ def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.r
     source's packet carries only its systematic resample to ``sent`` particles (one more
     uniform per importing source, after the triples' ones); the particles a destination
     imports are drawn (systematic, equal weights) from that subset; its own come from its
-    whole set as before.
+    whole set as before. A destination holding fewer than ``P`` particles
+    (``estimation.adaptive``) draws its own count, the triples' counts scaled to it by
+    largest remainders, and its slots past it hold copies with weight zero.
     """
     dest = np.asarray(dest_row, dtype=int).ravel()
     src = np.asarray(src_row, dtype=int).ravel()
@@ -44,6 +47,12 @@ def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.r
     rows = np.unique(dest)
     if np.any(np.bincount(dest, weights=cnt, minlength=state.n_filters)[rows] != p):
         raise IclError("fuse: the counts of each destination filter must sum to the particle count")
+    n_dest = state.counts()[rows]  # [R] each destination's count (estimation.adaptive: maybe < P)
+    ragged = bool(np.any(n_dest < p))
+    if ragged:  # its draws scaled to its own count (largest remainders); triples left empty drop out
+        cnt = scale_counts(dest, cnt, state.counts())
+        keep = cnt > 0
+        dest, src, cnt = dest[keep], src[keep], cnt[keep]
     u = rng.random(dest.size)
     cw = np.cumsum(np.exp(state.log_w), axis=1)
     cw /= cw[:, -1:]
@@ -63,12 +72,15 @@ def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.r
             idx[imp] = subset[np.searchsorted(sources, src[t][imp]), within]
     drawn = state.bias_m[src[t], idx]  # [sum(cnt), S], in triple order
     order = np.argsort(dest[t], kind="stable")  # group the draws by destination
+    # [R, P] each destination's draws, then (ragged) copies of them in its slots past its count
+    slot = np.arange(rows.size * p).reshape(rows.size, p) if not ragged else \
+        (np.cumsum(n_dest) - n_dest)[:, None] + padded_slots(n_dest, p)
     new = state.bias_m.copy()
-    new[rows] = drawn[order].reshape(rows.size, p, -1)
+    new[rows] = drawn[order][slot]
     if states is not None:
         # each new particle's member states: from one of the destination's own particles
         # (the drawn one, or for an imported particle one drawn by the own weights)
-        own = np.where(src[t] == dest[t], idx, -1)[order].reshape(rows.size, p)
+        own = np.where(src[t] == dest[t], idx, -1)[order][slot]
         u_own = rng.random(rows.size)
         for r_i, d in enumerate(rows):
             miss = own[r_i] < 0
@@ -77,5 +89,5 @@ def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.r
         reorder_states(states, np.asarray(pair_filter, int), rows, own)
         store.follow(rows, own)  # and the members that missed this update
     state.bias_m = new
-    state.log_w[rows] = -np.log(p)
+    state.log_w[rows] = padded_log_weights(n_dest, p) if ragged else -np.log(p)
     state.fresh[rows] = False

@@ -149,6 +149,10 @@ class Recovery:
         t_of = np.repeat(np.arange(todo.size), n_t)
         k_of = np.arange(t_of.size) - np.repeat(np.cumsum(n_t) - n_t, n_t)
         lw = state.log_w[todo]
+        # a filter of fewer than P particles (estimation.adaptive) takes all its slots: the
+        # burst fills the empty ones (weight zero, the lowest) first
+        n_before = state.counts()[todo].copy()
+        state.n_active[todo] = p
         slots = np.argsort(lw, axis=1, kind="stable")[t_of, k_of]  # the lowest weights
         anc = systematic_draws(lw, n_t, u)  # [sum m]
         shift = np.einsum("ki,ksi->ks", d * cfg.recovery.burst_sigma_m, ginv[t_of])  # [sum m, S]
@@ -157,7 +161,8 @@ class Recovery:
         b = n_t / p  # [T] the share redrawn
         lam = cfg.recovery.jump_probability
         log_iw = jump_log_weight(lam, b)  # the jump's importance weight
-        state.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(p) + log_iw)[t_of]
+        # relative to the mean weight of the particles before the burst
+        state.log_w[rows_of, slots] = (logsumexp(lw, axis=1) - np.log(n_before) + log_iw)[t_of]
         # the new particles take their ancestors' member states: [T, max m] slots and
         # ancestors per filter, padded with the filter's last pair (a repeated assignment
         # of the same value)

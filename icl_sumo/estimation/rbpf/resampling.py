@@ -14,6 +14,8 @@ from typing import Callable
 import numpy as np
 from scipy.special import logsumexp
 
+from .particle_count import adapted_counts, padded_log_weights, padded_slots
+
 
 def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
     """Subtract the log-sum-exp over the last axis (particles). ``[..., P]``."""
@@ -83,21 +85,38 @@ def draw_ancestors(log_w: np.ndarray, rng: np.random.Generator, scheme: str = "s
     return RESAMPLERS[scheme](log_w, rng.random(len(log_w)))
 
 
-def resample_filters(state, store, fraction: float, rng: np.random.Generator) -> np.ndarray:
+def resample_filters(state, store, fraction: float, rng: np.random.Generator, adaptive=None,
+                     shift_m: np.ndarray | None = None) -> np.ndarray:
     """Resample the filters of ``state`` (:class:`.state.BankState`) whose ESS is below
-    ``fraction * P``; returns the mask ``[F]``.
+    ``fraction`` times their particle count; returns the mask ``[F]``.
 
     One uniform per resampled filter (one draw of shape ``[n_resampled]``,
     :func:`draw_ancestors`); the resampled filters get equal weights, and the stored
     member states of ``store`` (:class:`.pairs.PairStore`) follow their particles.
+    ``adaptive`` (:class:`~icl_sumo.estimation.config.AdaptiveConfig`, enabled) with
+    ``shift_m[F, P, 2]`` (the update's position shift of each filter's first member): a
+    resampled filter draws the count KLD-sampling gives it
+    (:func:`.particle_count.adapted_counts`) with the same uniform, its other slots
+    copies of those draws with weight zero.
     """
     p = state.n_particles
     ess = effective_sample_size(state.log_w)
-    mask = ess < fraction * p
+    n = state.counts()
+    mask = ess < fraction * n
     if mask.any():
         rows = np.flatnonzero(mask)
-        idx = draw_ancestors(state.log_w[rows], rng)
+        if adaptive is None or shift_m is None:
+            idx = draw_ancestors(state.log_w[rows], rng)
+            log_w = -np.log(p)
+        else:
+            u = rng.random(rows.size)
+            lw = state.log_w[rows]
+            new_n = adapted_counts(shift_m[rows], systematic_resample(lw, u), p, adaptive)
+            flat = systematic_draws(lw, new_n, u)  # [sum n], row by row
+            idx = flat[(np.cumsum(new_n) - new_n)[:, None] + padded_slots(new_n, p)]
+            log_w = padded_log_weights(new_n, p)
+            state.n_active[rows] = new_n
         state.bias_m[rows] = np.take_along_axis(state.bias_m[rows], idx[:, :, None], axis=1)
-        state.log_w[rows] = -np.log(p)
+        state.log_w[rows] = log_w
         store.follow(rows, idx)
     return mask

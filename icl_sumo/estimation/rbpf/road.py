@@ -168,20 +168,39 @@ def road_fit(log_w: np.ndarray, rows: np.ndarray, road_ll: np.ndarray, members: 
     return logsumexp(log_w[rows] + road_ll, axis=1) / members
 
 
-def update_blocks(pf, pv, fix: FixInput, starts, n_particles: int, budget_points: int):
+def update_blocks(pf, pv, fix: FixInput, starts, n_particles: int, budget_points: int, counts=None):
     """The filters of an update in blocks: ``[None]`` (one block) when the ``K * P``
     points fit ``budget_points`` (``update_block_points``), else arrays of filter segments
     (indices into ``starts``, each filter's first pair): filters sorted west to east by
     their members' mean position and cut into runs of about that many points (a block may
     exceed it by one filter's points), so that a block's vehicles are neighbours (a
     vehicle's lane candidates are planned once per block it is in). Each array is
-    ascending."""
+    ascending. ``counts[R]`` (one per segment; ``estimation.adaptive``): the filters'
+    particle counts; when they differ, each count's filters make blocks of their own
+    (largest count first), so that a block measures its filters' particles and no more."""
     k, p = pf.size, n_particles
     budget = max(int(budget_points), 1)
+    cnt = np.diff(np.r_[starts, k])
+    if counts is not None and np.any(np.asarray(counts) != p):
+        counts = np.asarray(counts, int)
+        x = np.add.reduceat(np.asarray(fix.xy_m, float)[pv, 0], starts) / cnt
+        out = []
+        for level in np.unique(counts)[::-1]:
+            seg = np.flatnonzero(counts == level)
+            out += [seg[b_] for b_ in _cut_blocks(cnt[seg], x[seg], int(level), budget)]
+        return out
     if k * p <= budget:
         return [None]
-    cnt = np.diff(np.r_[starts, k])
     x = np.add.reduceat(np.asarray(fix.xy_m, float)[pv, 0], starts) / cnt
+    return _cut_blocks(cnt, x, p, budget)
+
+
+def _cut_blocks(cnt: np.ndarray, x: np.ndarray, p: int, budget: int) -> list[np.ndarray]:
+    """Segments of ``cnt[R]`` pairs of ``p`` particles at mean positions ``x[R]`` in
+    west-to-east runs of about ``budget`` points (each ascending; one run when all fit)."""
+    k = int(cnt.sum())
+    if k * p <= budget:
+        return [np.arange(cnt.size)]
     o = np.argsort(x, kind="stable")
     cut = np.cumsum(cnt[o]) * p
     n_blocks = int(np.ceil(k * p / budget))
@@ -189,7 +208,7 @@ def update_blocks(pf, pv, fix: FixInput, starts, n_particles: int, budget_points
     return [np.sort(o[b == j]) for j in range(n_blocks) if np.any(b == j)]
 
 
-def order_and_spans(config, n_particles: int, pair_filter, pair_vehicle, fix: FixInput):
+def order_and_spans(config, n_particles: int, pair_filter, pair_vehicle, fix: FixInput, counts=None):
     """``(order, spans)``: the order in which an update takes pairs ``(pair_filter[K],
     pair_vehicle[K])`` -- grouped by filter (each filter's pairs in the order given) and
     the filters block by block (:func:`update_blocks`; ascending within a block), so that
@@ -199,15 +218,17 @@ def order_and_spans(config, n_particles: int, pair_filter, pair_vehicle, fix: Fi
     pairs). Without road conditioning (no blocks) it only groups them by filter. The
     numbers are the same as for the pairs in the order given as long as that order lists
     each filter's members in the same relative order (every filter's sums run over its
-    own members in that order)."""
+    own members in that order). ``counts[F]``: the filters' particle counts
+    (:func:`update_blocks`)."""
     pf = np.asarray(pair_filter, dtype=int).ravel()
     pv = np.asarray(pair_vehicle, dtype=int).ravel()
     order = None if pf.size < 2 or np.all(pf[1:] >= pf[:-1]) else np.argsort(pf, kind="stable")
     spf = pf if order is None else pf[order]
     starts = np.flatnonzero(np.r_[True, spf[1:] != spf[:-1]]) if spf.size else np.zeros(0, int)
     conditioning = config.road.enabled and config.road.conditioning  # (only it runs in blocks)
+    seg_counts = None if counts is None or not spf.size else np.asarray(counts)[spf[starts]]
     blocks = update_blocks(spf, pv if order is None else pv[order], fix, starts, n_particles,
-                           config.compute.update_block_points) if conditioning else [None]
+                           config.compute.update_block_points, seg_counts) if conditioning else [None]
     if blocks[0] is None:
         spans = [(0, starts.size)]
     else:

@@ -68,7 +68,10 @@ class BankState:
     prior_sigma_m: ``[S]`` each column's prior 1-sigma now [m]; prior_tau_s: ``[S]`` the
     correlation time of each column's common error now [s]; bias_m: ``[F, P, S]`` the
     particles (common pseudo-range errors) [m]; log_w: ``[F, P]`` normalised log-weights;
-    fresh: ``[F]`` rows started from the prior, not yet updated; rise_wait: ``[F, S]``
+    n_active: ``[F]`` each filter's particle count: its first ``n_active`` slots (the
+    others, with ``estimation.adaptive``, copies of them with weight zero, ``log_w =
+    -inf``; :mod:`.particle_count`); fresh: ``[F]`` rows started from the prior, not yet
+    updated; rise_wait: ``[F, S]``
     columns drawn from the prior at a rise, not yet conditioned; t_s: the bank's clock
     (the sum of its predictions' dt) [s]; dt_s: the last prediction's dt [s].
     """
@@ -83,6 +86,7 @@ class BankState:
         self.prior_tau_s = np.zeros(0)
         self.bias_m = np.zeros((0, self.n_particles, 0))
         self.log_w = np.zeros((0, self.n_particles))
+        self.n_active = np.zeros(0, dtype=np.int64)
         self.fresh = np.zeros(0, dtype=bool)
         self.rise_wait = np.zeros((0, 0), dtype=bool)
         self.t_s = 0.0
@@ -96,6 +100,17 @@ class BankState:
     def row_of(self, key: Hashable) -> int:
         """Row of filter ``key``, or -1 if there is no such filter."""
         return self._index.get(key, -1)
+
+    def counts(self) -> np.ndarray:
+        """``[F]`` the filters' particle counts (:attr:`n_active`; all ``P`` when it was
+        never set for these filters)."""
+        if len(self.n_active) != self.n_filters:
+            self.n_active = np.full(self.n_filters, self.n_particles, dtype=np.int64)
+        return self.n_active
+
+    def adaptive(self) -> bool:
+        """Whether any filter holds fewer than ``P`` particles."""
+        return bool(self.n_filters) and bool(np.any(self.counts() < self.n_particles))
 
     def set_satellites(self, prn: Sequence[int], prior_sigma_m, rng: np.random.Generator, prior_tau_s=None) -> None:
         """Make the columns the satellites ``prn`` (in that order); ``prior_sigma_m[S]``: each
@@ -146,6 +161,9 @@ class BankState:
         old = par >= 0
         bias[old] = self.bias_m[par[old]]
         log_w[old] = self.log_w[par[old]]
+        n_active = np.full(len(keys), p, dtype=np.int64)  # a fresh filter: all its slots
+        if len(self.n_active) == self.n_filters:
+            n_active[old] = self.n_active[par[old]]
         n_new = int((~old).sum())
         if n_new:
             sig = self.prior_sigma_m if self.prior_sigma_m.shape == (s,) else self.default_prior_sigma_m
@@ -162,5 +180,6 @@ class BankState:
         self._index = {k: i for i, k in enumerate(keys)}
         self.bias_m = bias
         self.log_w = log_w
+        self.n_active = n_active
         self.fresh = fresh
         return par

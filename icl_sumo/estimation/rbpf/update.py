@@ -51,13 +51,16 @@ class UpdateResult:
     road), None when nothing was updated (the bank keeps its last); pairs: ``(error_m[K,
     2], cov_m2[K, 2, 2])`` the pairs' estimates in the order given (None when nothing was
     updated); ambiguous: ``[K]`` the pairs whose member was matched to the lanes of both
-    directions (None when nothing was updated).
+    directions (None when nothing was updated); shift_m: ``[F, P, 2]``
+    (``estimation.adaptive``, road conditioning) the position shift ``G_i C_p`` of each
+    updated filter's first member (zero elsewhere), for its next count, else None.
     """
 
     ess: np.ndarray
     fit: np.ndarray | None = None
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     ambiguous: np.ndarray | None = None
+    shift_m: np.ndarray | None = None
 
 
 def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pair_vehicle, fix: FixInput,
@@ -81,7 +84,8 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     if not (len(pf) and f):
         return UpdateResult(effective_sample_size(state.log_w))
     conditioning = cfg.road.enabled and cfg.road.conditioning
-    order, spans = order_and_spans(cfg, state.n_particles, pf, pv, fix)
+    counts = state.counts() if state.adaptive() else None
+    order, spans = order_and_spans(cfg, state.n_particles, pf, pv, fix, counts)
     if order is None:  # already in the update's order: no copies
         order = np.arange(pf.size)
     else:
@@ -97,10 +101,12 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     if conditioning:
         if states is None:
             states = store.predicted(pf, pv, fix, state.t_s, cfg, lane_map)
+        shift = np.zeros((f, state.n_particles, 2)) if cfg.adaptive.enabled else None
         err, pcov, oneway, fit = condition_road(state, store, cfg, lane_map, pf, pv, fix, states, starts, rows, ll,
-                                                spans)
+                                                spans, shift)
         unknown &= ~oneway  # a one-way street has one direction to match
     else:
+        shift = None
         gc = pair_shift(state.bias_m, pf, pv, fix)  # [K, P, 2] G_i C_p (after the fresh conditioning)
         fit = np.full(f, np.nan)
         if cfg.road.enabled:
@@ -114,7 +120,7 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
                           np.zeros(k, bool), np.full(k, state.t_s), np.zeros(k, np.uint64))
     inv = inverse_order(order)
     pairs = (err[inv], pcov[inv]) if conditioning else pair_estimates(order, w, gc, post)
-    return UpdateResult(effective_sample_size(state.log_w), fit, pairs, unknown[inv])
+    return UpdateResult(effective_sample_size(state.log_w), fit, pairs, unknown[inv], shift)
 
 
 def _weigh_residuals(state: BankState, cfg, pv, fix: FixInput, starts, rows, ll) -> None:
@@ -147,7 +153,7 @@ def _weigh_residuals(state: BankState, cfg, pv, fix: FixInput, starts, rows, ll)
 
 
 def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fix: FixInput, states: PairStates,
-                   starts, rows, ll, spans):
+                   starts, rows, ll, spans, shift_out=None):
     """The road part of :func:`update` with road conditioning, for pairs ``(pf[K],
     pv[K])`` grouped by filter (``starts``, ``rows``: each filter's first pair and its
     row): each member's road measurement (``G_i C_p`` and the positions made block by
@@ -162,8 +168,15 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
     block's ``(first, end)`` filter segments, one run of the pairs,
     :func:`.road.order_and_spans`), so that the ``[K, P]`` measurement is never whole in
     memory; every number of a filter is the same whatever the blocks (its members' lanes
-    are exact, its sums its own)."""
+    are exact, its sums its own).
+
+    A block whose filters hold fewer than ``P`` particles (``estimation.adaptive``: the
+    blocks are cut by count) measures only their first ``P_b`` slots (the others have
+    weight zero; their stored states are copies of the first slot's). ``shift_out[F, P,
+    2]``: written with each filter's first member's ``G_i C_p``."""
     k = pf.size
+    p_all = state.n_particles
+    n_active = state.counts()
     # the new stored states: this update's pairs, then the kept ones (no concatenation)
     mu_s, cov_s, log_z_s = store.begin_update(pf, states, state.t_s, cfg.road.state_memory_s, cfg.compute.store_float32)
     state.log_w = state.log_w.copy()  # changed block by block below: a new array, as before
@@ -187,14 +200,28 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
         seg = slice(a_seg, b_seg)
         s0, r_b = starts[seg] - lo, rows[seg]
         pf_b, pv_b = pf[idx], pv[idx]
-        gc_b = pair_shift(state.bias_m, pf_b, pv_b, fix, width)  # [k_b, P, 2] G_i C_p (after the fresh conditioning)
-        meas = measure_road(cfg, lane_map, pv_b, fix, gc_b, st_b.mu, st_b.cov)
+        pb = int(n_active[r_b].max())  # the block's particles (all P but with estimation.adaptive)
+        full = pb == p_all
+        ps = slice(None) if full else slice(0, pb)
+        bias = state.bias_m if full else state.bias_m[:, :pb]
+        gc_b = pair_shift(bias, pf_b, pv_b, fix, width)  # [k_b, P_b, 2] G_i C_p (after the fresh conditioning)
+        mu_b = st_b.mu if full else np.ascontiguousarray(st_b.mu[:, :pb])
+        meas = measure_road(cfg, lane_map, pv_b, fix, gc_b, mu_b, st_b.cov)
+        if shift_out is not None:  # the sampled part's image: the first member's G_i C_p
+            shift_out[r_b, :pb] = gc_b[s0]
         # a member standing still since its last update: the ratio to that update's
         # likelihood (log_z), a moving one: a new factor (log_z = 0)
-        ll[r_b] += np.add.reduceat(meas.log_lik - st_b.log_z, s0, axis=0)
+        ll_b = np.add.reduceat(meas.log_lik - st_b.log_z[:, ps], s0, axis=0)
+        if full:
+            ll[r_b] += ll_b
+        else:
+            ll[r_b, :pb] += ll_b
         # the fit under the weights before this update
-        fit[r_b] = road_fit(state.log_w, r_b, np.add.reduceat(meas.log_lik, s0, axis=0), members[seg])
-        state.log_w[r_b] = normalise_log_weights(state.log_w[r_b] + ll[r_b])
+        fit[r_b] = road_fit(state.log_w[:, ps], r_b, np.add.reduceat(meas.log_lik, s0, axis=0), members[seg])
+        if full:
+            state.log_w[r_b] = normalise_log_weights(state.log_w[r_b] + ll[r_b])
+        else:  # the slots past the count keep weight zero
+            state.log_w[r_b, :pb] = normalise_log_weights(state.log_w[r_b, :pb] + ll[r_b, :pb])
         done[r_b] = True
         if meas.lane is not None and one is not None:
             lane = np.asarray(meas.lane)
@@ -204,12 +231,19 @@ def condition_road(state: BankState, store: PairStore, cfg, lane_map, pf, pv, fi
         # the next ratio; a moving member's conditioned state), and the pairs'
         # estimates, in one pass per pair (the numpy form: the reference)
         # written in place: this update's pairs are the stored rows' head, in their order
-        heads = (mu_s[idx], cov_s[idx], log_z_s[idx], err[idx], pcov[idx])
-        got = cond(np.exp(state.log_w), pf_b, st_b.mu, st_b.cov, meas, gc_b, st_b.standing, out=heads,
+        if full:
+            heads = (mu_s[idx], cov_s[idx], log_z_s[idx], err[idx], pcov[idx])
+        else:  # the block's particles in arrays of their own, then copied in with the empty slots
+            heads = (np.empty((hi - lo, pb, 2), mu_s.dtype), cov_s[idx], np.empty((hi - lo, pb), log_z_s.dtype),
+                     err[idx], pcov[idx])
+        got = cond(np.exp(state.log_w[:, ps]), pf_b, mu_b, st_b.cov, meas, gc_b, st_b.standing, out=heads,
                    split=None if split is None else (split[0][idx], split[1][idx]))
         for a, o in zip(heads, got):
             if o is not a:  # (the numpy form makes its own arrays)
                 a[...] = o
+        if not full:  # the slots past the count: finite copies of the first slot (weight zero)
+            mu_s[idx, :pb], log_z_s[idx, :pb] = heads[0], heads[2]
+            mu_s[idx, pb:], log_z_s[idx, pb:] = heads[0][:, :1], heads[2][:, :1]
         del meas, got, gc_b
     rest = ~done  # the filters without members: renormalised as every filter is once per update
     state.log_w[rest] = normalise_log_weights(state.log_w[rest] + ll[rest])
