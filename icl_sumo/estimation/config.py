@@ -396,6 +396,10 @@ class EstimationConfig:
             if name in self.mechanisms[:i]:
                 raise ConfigError(f"estimation.mechanisms = {list(self.mechanisms)!r} lists {name!r} twice; list each "
                                   f"mechanism once")
+        if self.adaptive.enabled and not (self.road.enabled and self.road.conditioning):
+            raise ConfigError("estimation.adaptive.enabled = true counts a filter's particles by the road-conditioned "
+                              "update's shifts; fix: keep estimation.road.enabled and road.conditioning true, or set "
+                              "adaptive.enabled = false")
         if self.adaptive.enabled and self.filter_kind == "exact":
             raise ConfigError("estimation.adaptive.enabled = true needs the fast filters (estimation.filter_kind = "
                               "'exact' holds a fixed count); fix: set filter_kind = 'fast' or adaptive.enabled = false")

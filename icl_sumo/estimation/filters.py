@@ -98,7 +98,7 @@ class FastFilters:
     def __init__(self, config: EstimationConfig, lane_map, rng: np.random.Generator) -> None:
         self.bank = FastRbpfBank(config, lane_map, rng)
         self._t_last: float | None = None
-        #: per update ``(t_s, filters, particles)``: the filters updated and their particles in all
+        #: per update ``(t_s, filters, particles)``: the bank's filters and their particles in all
         self.particle_log: list[tuple[float, int, int]] = []
 
     @property

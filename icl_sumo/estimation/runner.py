@@ -203,8 +203,8 @@ class MechanismRunner:
         return out
 
     def particle_series(self) -> dict:
-        """Per fast filter mechanism its updates' ``(t_s, filters, particles)`` (the filters
-        updated and their particles in all)."""
+        """Per fast filter mechanism its updates' ``(t_s, filters, particles)`` (the bank's
+        filters and their particles in all)."""
         return {name: list(m.filters.particle_log) for name, m in self.mechanisms.items()
                 if getattr(getattr(m, "filters", None), "particle_log", None)}
 

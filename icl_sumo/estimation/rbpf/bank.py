@@ -184,7 +184,11 @@ class FastRbpfBank:
         """
         self.last_pairs = None
         res = update(self.state, self.pairs, self.config, self.lane_map, pair_filter, pair_vehicle, fix, states)
-        self._shift = res.shift_m
+        self._shift = None
+        if res.shift_m is not None:
+            measured = np.zeros(self.n_filters, bool)
+            measured[np.asarray(pair_filter, int)] = True
+            self._shift = (res.shift_m, measured)
         if res.pairs is not None:
             self.fit, self.last_pairs, self.ambiguous = res.fit, res.pairs, res.ambiguous
         return res.ess
@@ -199,11 +203,12 @@ class FastRbpfBank:
         ``estimation.adaptive`` a resampled filter takes the count KLD-sampling gives it
         over the last update's shifts."""
         adaptive = self.config.adaptive if self.config.adaptive.enabled else None
-        shift, self._shift = self._shift, None
+        shift, measured = self._shift if self._shift is not None else (None, None)
+        self._shift = None
         if shift is not None and shift.shape[0] != self.n_filters:
-            shift = None
+            shift = measured = None
         return resample_filters(self.state, self.pairs, self.config.resample_ess_fraction, self.rng,
-                                adaptive, shift)
+                                adaptive, shift, measured)
 
     def fuse(self, dest_row, src_row, count, sent: int = 0, states=None, pair_filter=None) -> None:
         """ICL fusion: the particles of filters ``dest`` drawn from the sets of ``src``

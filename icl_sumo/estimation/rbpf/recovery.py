@@ -149,16 +149,17 @@ class Recovery:
         t_of = np.repeat(np.arange(todo.size), n_t)
         k_of = np.arange(t_of.size) - np.repeat(np.cumsum(n_t) - n_t, n_t)
         lw = state.log_w[todo]
-        # a filter of fewer than P particles (estimation.adaptive) takes all its slots: the
-        # burst fills the empty ones (weight zero, the lowest) first
+        # a filter of fewer than P particles (estimation.adaptive) grows by the burst: its
+        # empty slots (weight zero, the lowest) are filled first, in slot order
         n_before = state.counts()[todo].copy()
-        state.n_active[todo] = p
+        n_after = np.minimum(p, n_before + n_t)
+        state.n_active[todo] = n_after
         slots = np.argsort(lw, axis=1, kind="stable")[t_of, k_of]  # the lowest weights
         anc = systematic_draws(lw, n_t, u)  # [sum m]
         shift = np.einsum("ki,ksi->ks", d * cfg.recovery.burst_sigma_m, ginv[t_of])  # [sum m, S]
         rows_of = todo[t_of]
         state.bias_m[rows_of, slots] = state.bias_m[rows_of, anc] + shift
-        b = n_t / p  # [T] the share redrawn
+        b = n_t / n_after  # [T] the share redrawn (of P, or of the grown count)
         lam = cfg.recovery.jump_probability
         log_iw = jump_log_weight(lam, b)  # the jump's importance weight
         # relative to the mean weight of the particles before the burst

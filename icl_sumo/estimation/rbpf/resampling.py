@@ -86,7 +86,7 @@ def draw_ancestors(log_w: np.ndarray, rng: np.random.Generator, scheme: str = "s
 
 
 def resample_filters(state, store, fraction: float, rng: np.random.Generator, adaptive=None,
-                     shift_m: np.ndarray | None = None) -> np.ndarray:
+                     shift_m: np.ndarray | None = None, measured: np.ndarray | None = None) -> np.ndarray:
     """Resample the filters of ``state`` (:class:`.state.BankState`) whose ESS is below
     ``fraction`` times their particle count; returns the mask ``[F]``.
 
@@ -94,10 +94,11 @@ def resample_filters(state, store, fraction: float, rng: np.random.Generator, ad
     :func:`draw_ancestors`); the resampled filters get equal weights, and the stored
     member states of ``store`` (:class:`.pairs.PairStore`) follow their particles.
     ``adaptive`` (:class:`~icl_sumo.estimation.config.AdaptiveConfig`, enabled) with
-    ``shift_m[F, P, 2]`` (the update's position shift of each filter's first member): a
-    resampled filter draws the count KLD-sampling gives it
-    (:func:`.particle_count.adapted_counts`) with the same uniform, its other slots
-    copies of those draws with weight zero.
+    ``shift_m[F, P, 2]`` (the update's position shift of each filter's first member) and
+    ``measured[F]`` (the filters that had members in it): a resampled filter draws the
+    count KLD-sampling gives it (:func:`.particle_count.adapted_counts`) with the same
+    uniform, its other slots copies of those draws with weight zero; a filter not
+    measured (no shifts) keeps its count.
     """
     p = state.n_particles
     ess = effective_sample_size(state.log_w)
@@ -105,13 +106,18 @@ def resample_filters(state, store, fraction: float, rng: np.random.Generator, ad
     mask = ess < fraction * n
     if mask.any():
         rows = np.flatnonzero(mask)
-        if adaptive is None or shift_m is None:
+        if adaptive is None:
             idx = draw_ancestors(state.log_w[rows], rng)
             log_w = -np.log(p)
+            n[rows] = p
         else:
             u = rng.random(rows.size)
             lw = state.log_w[rows]
-            new_n = adapted_counts(shift_m[rows], systematic_resample(lw, u), p, adaptive)
+            new_n = n[rows].copy()
+            if shift_m is not None:
+                got = np.ones(rows.size, bool) if measured is None else np.asarray(measured, bool)[rows]
+                if got.any():
+                    new_n[got] = adapted_counts(shift_m[rows[got]], systematic_resample(lw[got], u[got]), p, adaptive)
             flat = systematic_draws(lw, new_n, u)  # [sum n], row by row
             idx = flat[(np.cumsum(new_n) - new_n)[:, None] + padded_slots(new_n, p)]
             log_w = padded_log_weights(new_n, p)

@@ -101,7 +101,7 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
     if conditioning:
         if states is None:
             states = store.predicted(pf, pv, fix, state.t_s, cfg, lane_map)
-        shift = np.zeros((f, state.n_particles, 2)) if cfg.adaptive.enabled else None
+        shift = np.zeros((f, state.n_particles, 2)) if cfg.adaptive.enabled else None  # (rows without pairs: 0)
         err, pcov, oneway, fit = condition_road(state, store, cfg, lane_map, pf, pv, fix, states, starts, rows, ll,
                                                 spans, shift)
         unknown &= ~oneway  # a one-way street has one direction to match

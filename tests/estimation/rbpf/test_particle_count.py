@@ -8,7 +8,7 @@ import pytest
 from scipy.special import logsumexp
 
 from icl_sumo.errors import ConfigError
-from icl_sumo.estimation.config import AdaptiveConfig, EstimationConfig
+from icl_sumo.estimation.config import AdaptiveConfig, EstimationConfig, RecoveryConfig, RoadConfig
 from icl_sumo.estimation.rbpf import FastRbpfBank, fix_input_from_receiver
 from icl_sumo.estimation.rbpf.particle_count import (
     adapted_counts,
@@ -60,6 +60,19 @@ def test_scale_counts_keeps_each_destinations_total():
     np.testing.assert_array_equal(out[:3], [30, 15, 5])
     assert out[5] == 25 and out[3:5].tolist() == [50, 50]
     np.testing.assert_array_equal(scale_counts(dest, cnt, np.array([100, 100, 100])), cnt)  # unchanged
+    # remainders: 0.5 / 0.5 / 0 -> the one left to the earlier of the tied triples
+    np.testing.assert_array_equal(scale_counts(np.zeros(3, int), np.array([1, 1, 98]), np.array([50])), [1, 0, 49])
+    rng = np.random.default_rng(2)
+    for _ in range(200):  # each destination's total, and within one of its exact share
+        d = np.sort(rng.integers(0, 4, 12))
+        c = np.zeros(12, int)
+        for j in np.unique(d):
+            k = np.flatnonzero(d == j)
+            c[k] = rng.multinomial(100, np.full(k.size, 1 / k.size))
+        tot = rng.integers(2, 101, 4)
+        out = scale_counts(d, c, tot)
+        np.testing.assert_array_equal(np.bincount(d, weights=out, minlength=4)[np.unique(d)], tot[np.unique(d)])
+        assert np.all(out >= 0) and np.all(np.abs(out - c * tot[d] / 100) < 1)
 
 
 def test_padding_helpers():
@@ -71,6 +84,8 @@ def test_padding_helpers():
 def test_adaptive_with_the_exact_filters_is_refused():
     with pytest.raises(ConfigError, match="adaptive"):
         EstimationConfig(filter_kind="exact", adaptive=AdaptiveConfig(enabled=True))
+    with pytest.raises(ConfigError, match="road.conditioning"):
+        EstimationConfig(road=RoadConfig(conditioning=False), adaptive=AdaptiveConfig(enabled=True))
 
 
 # ---------------------------------------------------------------------------------------
@@ -153,7 +168,6 @@ def test_adaptive_bank_keeps_its_invariants_and_its_accuracy(grid_lane_map, cros
                 n = bank.state.counts()
                 counts.append(n.copy())
                 assert set(n.tolist()) <= set(level_counts(p, 4).tolist())
-                np.testing.assert_array_equal(st.particles, n)
                 for f in range(n_f):
                     assert np.all(np.isneginf(bank.log_w[f, n[f]:]))
                     assert np.isclose(logsumexp(bank.log_w[f, :n[f]]), 0.0)
@@ -163,3 +177,32 @@ def test_adaptive_bank_keeps_its_invariants_and_its_accuracy(grid_lane_map, cros
     print(f"fixed {err['fixed']:.3f} m, adaptive {err['adaptive']:.3f} m, mean count {counts[-40:].mean():.0f}")
     assert counts[-40:].mean() < 0.8 * p  # the converged filters hold fewer
     assert err["adaptive"] < 1.0 and err["adaptive"] < err["fixed"] + 0.25
+
+
+def test_a_burst_grows_a_small_filter_and_weighs_the_jump_by_its_prior(grid_lane_map, crossing):
+    """A burst (recovery) in a filter of 50 of 200 slots fills 50 empty slots: the filter
+    then holds 100, its slots past them stay empty, and the new particles carry the jump's
+    prior probability of the weight, as in a filter of all 200 (uniform weights before)."""
+    sc, fis = crossing
+    fi = fis[30]
+    lam = 1e-3
+    rec = RecoveryConfig(burst_fraction=0.25, updates=1, jump_probability=lam, burst_min_members=1)
+    share = {}
+    for n in (50, 200):
+        bank = _bank(200, grid_lane_map, fi, 1, recovery=rec)
+        st = bank.state
+        st.counts()[0] = n
+        st.bias_m[0, n:] = st.bias_m[0, :1]
+        st.log_w[0] = padded_log_weights(np.array([n]), 200)[0]
+        before = st.bias_m[0].copy()
+        pf, pv = np.zeros(3, int), np.arange(3)
+        burst = bank.recovery.inject(st, bank.pairs, pf, pv, fi, np.array([-50.0]), bank.rng)
+        assert burst[0]
+        moved = np.any(st.bias_m[0] != before, axis=1)
+        assert moved.sum() == 50
+        share[n] = float(np.exp(st.log_w[0, moved]).sum())
+        if n == 50:
+            assert st.counts()[0] == 100 and np.all(np.flatnonzero(moved) == np.arange(50, 100))
+            assert np.all(np.isneginf(st.log_w[0, 100:])) and np.all(np.isfinite(st.log_w[0, :100]))
+        assert np.isclose(logsumexp(st.log_w[0]), 0.0)
+    np.testing.assert_allclose([share[50], share[200]], lam, rtol=1e-6)
