@@ -56,12 +56,16 @@ def test_ess_and_members_are_recorded(tmp_path, isolated_cache):
         # along and cross components make up the horizontal error
         err = np.hypot(table[f"{mech}_along_err_m"], table[f"{mech}_cross_err_m"])
         assert np.allclose(err, table[f"{mech}_err_m"], atol=2e-4)
-    # the manifest counts each filter mechanism's recovery bursts; the summary says how
+    # the manifest counts each filter mechanism's recovery bursts and the particles its
+    # filters held (the fixed count: estimation.adaptive is off); the summary says how
     # many epochs its consistency rests on
     import json
 
     manifest = json.loads((out / "manifest.json").read_text())
     filters = manifest["filters"]
-    assert set(filters) == {"centralized", "decentralized", "icl"} and all(set(f) == {"bursts"} for f in filters.values())
+    assert set(filters) == {"centralized", "decentralized", "icl"}
+    assert all(set(f) == {"bursts", "particles_per_filter"} for f in filters.values())
+    assert all(f["particles_per_filter"] == n for f in filters.values())
+    assert not (out / "particles.csv").exists()  # (written with adaptive counts only)
     summary = pd.read_csv(out / "summary.csv")
     assert (summary.loc[summary["vehicle_id"] == "ALL", "n_nees"] > 0).all()
