@@ -773,7 +773,7 @@ def _host_outputs(truth, out: Path, stats: "LoopStats") -> None:
 
 def _particle_table(estimators, out: Path) -> None:
     """``particles.csv`` (``estimation.adaptive``): per filter mechanism and update, the
-    filters updated, their particles in all and per filter."""
+    bank's filters, their particles in all and per filter."""
     rows = [(t, name, f, n, round(n / f, 2) if f else float("nan"))
             for name, log in estimators.particle_series().items() for t, f, n in log]
     atomic_write_csv(out / "particles.csv", pd.DataFrame(

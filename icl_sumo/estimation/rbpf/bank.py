@@ -98,7 +98,8 @@ class FastRbpfBank:
         self.last_pairs: tuple[np.ndarray, np.ndarray] | None = None
         self.fit = np.zeros(0)
         self.ambiguous = np.zeros(0, dtype=bool)
-        self._shift: np.ndarray | None = None  # [F, P, 2] the last update's first-member shifts (adaptive)
+        # (shift_m [F, P, 2], measured [F]): the last update's first-member shifts (adaptive)
+        self._shift: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- the state ------------------------------------------------------------------------
     keys = _StateField()  #: the filters' keys in row order
@@ -184,11 +185,7 @@ class FastRbpfBank:
         """
         self.last_pairs = None
         res = update(self.state, self.pairs, self.config, self.lane_map, pair_filter, pair_vehicle, fix, states)
-        self._shift = None
-        if res.shift_m is not None:
-            measured = np.zeros(self.n_filters, bool)
-            measured[np.asarray(pair_filter, int)] = True
-            self._shift = (res.shift_m, measured)
+        self._shift = None if res.shift_m is None else (res.shift_m, res.measured)
         if res.pairs is not None:
             self.fit, self.last_pairs, self.ambiguous = res.fit, res.pairs, res.ambiguous
         return res.ess

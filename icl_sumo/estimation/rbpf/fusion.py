@@ -9,7 +9,7 @@ import numpy as np
 
 from ...errors import IclError
 from .pairs import PairStates, PairStore, reorder_states
-from .particle_count import padded_log_weights, padded_slots, scale_counts
+from .particle_count import padded_log_weights, scale_counts, stacked_slots
 from .resampling import systematic_draws, systematic_indices
 from .state import BankState
 
@@ -72,15 +72,17 @@ def fuse(state: BankState, store: PairStore, dest_row, src_row, count, rng: np.r
             idx[imp] = subset[np.searchsorted(sources, src[t][imp]), within]
     drawn = state.bias_m[src[t], idx]  # [sum(cnt), S], in triple order
     order = np.argsort(dest[t], kind="stable")  # group the draws by destination
-    # [R, P] each destination's draws, then (ragged) copies of them in its slots past its count
-    slot = np.arange(rows.size * p).reshape(rows.size, p) if not ragged else \
-        (np.cumsum(n_dest) - n_dest)[:, None] + padded_slots(n_dest, p)
+    # [R, P] each destination's draws (a view), or (ragged) them and copies of them in its
+    # slots past its count (a gather)
+    def per_dest(a):
+        return a[order][stacked_slots(n_dest, p)] if ragged else a[order].reshape(rows.size, p, *a.shape[1:])
+
     new = state.bias_m.copy()
-    new[rows] = drawn[order][slot]
+    new[rows] = per_dest(drawn)
     if states is not None:
         # each new particle's member states: from one of the destination's own particles
         # (the drawn one, or for an imported particle one drawn by the own weights)
-        own = np.where(src[t] == dest[t], idx, -1)[order][slot]
+        own = per_dest(np.where(src[t] == dest[t], idx, -1))
         u_own = rng.random(rows.size)
         for r_i, d in enumerate(rows):
             miss = own[r_i] < 0

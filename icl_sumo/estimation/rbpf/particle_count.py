@@ -98,6 +98,13 @@ def padded_slots(n: np.ndarray, n_particles: int) -> np.ndarray:
     return np.arange(int(n_particles))[None, :] % np.maximum(np.asarray(n, int), 1)[:, None]
 
 
+def stacked_slots(n: np.ndarray, n_particles: int) -> np.ndarray:
+    """``[R, P]`` for rows of ``n[R]`` draws stacked flat (row after row), each slot's
+    index among them: row ``r``'s offset plus :func:`padded_slots`."""
+    n = np.asarray(n, int)
+    return (np.cumsum(n) - n)[:, None] + padded_slots(n, n_particles)
+
+
 def padded_log_weights(n: np.ndarray, n_particles: int) -> np.ndarray:
     """``[R, P]`` equal weights ``-log n`` on the first ``n[R]`` slots, ``-inf`` past them."""
     n = np.asarray(n, int)

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 from scipy.special import logsumexp
 
-from .particle_count import adapted_counts, padded_log_weights, padded_slots
+from .particle_count import adapted_counts, padded_log_weights, stacked_slots
 
 
 def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
@@ -119,7 +119,7 @@ def resample_filters(state, store, fraction: float, rng: np.random.Generator, ad
                 if got.any():
                     new_n[got] = adapted_counts(shift_m[rows[got]], systematic_resample(lw[got], u[got]), p, adaptive)
             flat = systematic_draws(lw, new_n, u)  # [sum n], row by row
-            idx = flat[(np.cumsum(new_n) - new_n)[:, None] + padded_slots(new_n, p)]
+            idx = flat[stacked_slots(new_n, p)]
             log_w = padded_log_weights(new_n, p)
             state.n_active[rows] = new_n
         state.bias_m[rows] = np.take_along_axis(state.bias_m[rows], idx[:, :, None], axis=1)

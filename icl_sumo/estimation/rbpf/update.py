@@ -53,7 +53,8 @@ class UpdateResult:
     updated); ambiguous: ``[K]`` the pairs whose member was matched to the lanes of both
     directions (None when nothing was updated); shift_m: ``[F, P, 2]``
     (``estimation.adaptive``, road conditioning) the position shift ``G_i C_p`` of each
-    updated filter's first member (zero elsewhere), for its next count, else None.
+    updated filter's first member (zero elsewhere), for its next count, else None;
+    measured: ``[F]`` with it, the filters that had members in the update.
     """
 
     ess: np.ndarray
@@ -61,6 +62,7 @@ class UpdateResult:
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     ambiguous: np.ndarray | None = None
     shift_m: np.ndarray | None = None
+    measured: np.ndarray | None = None
 
 
 def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pair_vehicle, fix: FixInput,
@@ -120,7 +122,11 @@ def update(state: BankState, store: PairStore, config, lane_map, pair_filter, pa
                           np.zeros(k, bool), np.full(k, state.t_s), np.zeros(k, np.uint64))
     inv = inverse_order(order)
     pairs = (err[inv], pcov[inv]) if conditioning else pair_estimates(order, w, gc, post)
-    return UpdateResult(effective_sample_size(state.log_w), fit, pairs, unknown[inv], shift)
+    measured = None
+    if shift is not None:
+        measured = np.zeros(f, bool)
+        measured[rows] = True
+    return UpdateResult(effective_sample_size(state.log_w), fit, pairs, unknown[inv], shift, measured)
 
 
 def _weigh_residuals(state: BankState, cfg, pv, fix: FixInput, starts, rows, ll) -> None:
